@@ -1,0 +1,76 @@
+"""From raw depth and IR readings to the paper's 80-value perception vector.
+
+One implementation for training and the robot (DESIGN §2): the gymnasium env, the
+HIL node and the on-robot controller all call these functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    columns: int = 80
+    rows: int = 60
+    band_rows: tuple[int, int] = (40, 60)       # rows 40-60 of the 80 x 60 image, end exclusive
+    min_range: float = 0.5                      # the depth camera's valid range
+    max_range: float = 5.0
+    ir_threshold: float = 0.5                   # an IR reading below this replaces its columns
+    # Columns covered by the left, centre and right IR sensors (end exclusive).
+    ir_sections: tuple[tuple[int, int], ...] = ((0, 20), (20, 60), (60, 80))
+
+
+@dataclass(frozen=True)
+class Perception:
+    ranges: np.ndarray   # (columns,) metres; unknown columns hold max_range
+    unknown: np.ndarray  # (columns,) bool: no valid depth and no IR override
+
+
+def valid_depth(depth: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
+    """NaN, 0, +-Inf, negatives and out-of-range values are no return (REP 118)."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(depth) & (depth >= cfg.min_range) & (depth <= cfg.max_range)
+
+
+def band_minimum(depth: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
+    """Per column of the 80 x 60 grid, the nearest valid return in the band; NaN where none.
+
+    Any resolution that divides into the grid works: each of the 80 x 60 cells is the
+    minimum over its block of valid pixels (so a thin pole is never averaged away),
+    and only the image rows inside the band are read.
+    """
+    height, width = depth.shape
+    if height % cfg.rows or width % cfg.columns:
+        raise ValueError(
+            f"depth image {width} x {height}: expected a size that is a whole multiple of "
+            f"{cfg.columns} x {cfg.rows}"
+        )
+    by, bx = height // cfg.rows, width // cfg.columns
+    r0, r1 = cfg.band_rows
+    band = depth[r0 * by:r1 * by].astype(np.float32, copy=False)
+    masked = np.where(valid_depth(band, cfg), band, np.inf)
+    per_column = masked.reshape((r1 - r0) * by, cfg.columns, bx).min(axis=(0, 2))
+    return np.where(np.isfinite(per_column), per_column, np.nan).astype(np.float32)
+
+
+def fuse(band: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig) -> Perception:
+    """The paper's fusion: an IR reading under the threshold overrides its columns.
+
+    REP 117: -Inf is closer than the sensor's minimum (taken as 0 m), +Inf is nothing
+    in range, NaN is no reading (no override).
+    """
+    ranges = np.where(np.isnan(band), cfg.max_range, band).astype(np.float32)
+    unknown = np.isnan(band)
+    for (c0, c1), reading in zip(cfg.ir_sections, np.asarray(ir, dtype=np.float64)):
+        value = 0.0 if reading == -np.inf else reading
+        if np.isfinite(value) and value < cfg.ir_threshold:
+            ranges[c0:c1] = max(value, 0.0)
+            unknown[c0:c1] = False
+    return Perception(ranges=ranges, unknown=unknown)
+
+
+def perceive(depth: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig) -> Perception:
+    return fuse(band_minimum(depth, cfg), ir, cfg)

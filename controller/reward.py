@@ -1,0 +1,41 @@
+"""The reward of DESIGN §1, in one place; the values are argued in docs/reward.md."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+LEFT, RIGHT, FORWARD = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    obstacle_distance: float = 0.5   # the paper: negative when an obstacle is closer than 0.5 m
+    obstacle_penalty: float = -1.0
+    collision_penalty: float = -2.0  # touching is worse than being close
+    turn_penalty: float = -0.05      # small negative for a turn, so spinning never pays
+    forward_reward: float = 0.1      # small positive for forward into free space
+
+    def __post_init__(self) -> None:
+        for name in ("obstacle_penalty", "collision_penalty", "turn_penalty"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value <= 0):
+                raise ValueError(f"RewardConfig.{name} = {value!r}: expected a finite number <= 0")
+        if not (np.isfinite(self.forward_reward) and self.forward_reward >= 0):
+            raise ValueError(f"RewardConfig.forward_reward = {self.forward_reward!r}: expected a finite number >= 0")
+        if not (np.isfinite(self.obstacle_distance) and self.obstacle_distance > 0):
+            raise ValueError(
+                f"RewardConfig.obstacle_distance = {self.obstacle_distance!r}: expected a finite number > 0"
+            )
+
+
+def reward(action: int, nearest: float, collision: bool, cfg: RewardConfig) -> float:
+    """Reward for taking `action` and arriving where the nearest fused range is `nearest` m."""
+    if collision:
+        return cfg.collision_penalty
+    if nearest < cfg.obstacle_distance:
+        return cfg.obstacle_penalty
+    if action == FORWARD:
+        return cfg.forward_reward
+    return cfg.turn_penalty

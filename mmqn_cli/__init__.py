@@ -1,0 +1,1 @@
+"""The `mmqn` command line. Each subcommand imports only what it needs."""

@@ -1,0 +1,55 @@
+"""`mmqn <command>`: a thin dispatcher; each command's module is imported only when run,
+so `mmqn run` on the robot never loads torch or pybullet."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from controller.errors import UserInputError
+
+# name -> (module, one-line help). The module has `add_arguments(parser)` and `main(args) -> int`.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("mmqn_cli.demo", "run one seeded episode in a held-out map with the reactive baseline, print figures, write a PNG"),
+    "map": ("mmqn_cli.map", "generate a seeded map and write it as a PNG"),
+    "bench": ("mmqn_cli.bench", "run the benchmark suite, print a table, write bench/results/latest.json"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mmqn", description="MMQN: memory-based multilayer Q-network robot explorer.")
+    sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
+    for name, (_module, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if not argv or argv[0] not in COMMANDS:
+        parser.parse_args(argv)  # prints help or the "invalid choice" error and exits
+        return 2
+    name = argv[0]
+    module = importlib.import_module(COMMANDS[name][0])
+    sub = argparse.ArgumentParser(prog=f"mmqn {name}", description=COMMANDS[name][1])
+    module.add_arguments(sub)
+    args = sub.parse_args(argv[1:])
+    try:
+        return int(module.main(args) or 0)
+    except UserInputError as err:
+        print(f"mmqn {name}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if err.filename is None:
+            raise
+        print(f"mmqn {name}: error: {err.filename}: {err.strerror}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"mmqn {name}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,26 @@
+"""`mmqn map`: generate a seeded map and write it as a PNG."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from mmqn_cli.demo import check_output_dir
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--family", default="rooms", help="rooms, corridors, dead_ends, cluttered or paper")
+    parser.add_argument("--seed", type=int, default=0, help="map seed (0-9999 train, 10000-10099 held out)")
+    parser.add_argument("--out", type=Path, default=Path("demo_output"), help="output directory")
+
+
+def main(args: argparse.Namespace) -> int:
+    out = check_output_dir(args.out)
+    from hil_sim.maps import generate_map, render_map_png, split_of
+
+    grid = generate_map(args.family, args.seed)
+    png = out / f"map_{grid.family.value}_{grid.seed}.png"
+    render_map_png(grid, png, movable=grid.movable, title=f"{grid.family.value} {grid.seed} ({split_of(grid.seed)})")
+    print(f"{png}: {grid.width_m} x {grid.height_m} m, {int(grid.reachable.sum())} reachable cells, "
+          f"{len(grid.walls)} boxes")
+    return 0

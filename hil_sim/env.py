@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from controller.perception import PerceptionConfig, perceive
+from controller.perception import Perception, PerceptionConfig, perceive
 from controller.reward import RewardConfig, reward
 from hil_sim.config import ConfigError, WorldConfig
 from hil_sim.coverage import CoverageTracker
@@ -24,6 +24,27 @@ from hil_sim.maps import TRAIN_SEEDS, GridMap, MapFamily, generate_map, sample_f
 from hil_sim.world import World
 
 ALL_FAMILIES = tuple(f.value for f in MapFamily)
+
+
+def encode_ir(ir: np.ndarray, max_range: float) -> np.ndarray:
+    """REP 117 ranges to the env's finite encoding: -Inf -> 0.0, +Inf -> max_range.
+
+    gymnasium's checker warns on infinite Box bounds, so the observation holds finite
+    values; no real reading is below min_range (> 0) or above max_range, so the
+    encoding is lossless and `decode_ir` undoes it. NaN (invalid) stays NaN.
+    """
+    out = np.asarray(ir, dtype=np.float32).copy()
+    out[out == -np.inf] = 0.0
+    out[out == np.inf] = max_range
+    return out
+
+
+def decode_ir(encoded: np.ndarray, max_range: float) -> np.ndarray:
+    """The env's IR observation back to REP 117 ranges, for the controller's perception."""
+    out = np.asarray(encoded, dtype=np.float32).copy()
+    out[out <= 0.0] = -np.inf
+    out[out >= np.float32(max_range)] = np.inf
+    return out
 
 
 @dataclass(frozen=True)
@@ -61,7 +82,7 @@ class ExplorationEnv(gym.Env):
         cam = self.config.world.camera
         self.observation_space = spaces.Dict({
             "depth": spaces.Box(0.0, cam.max_range, shape=(cam.height, cam.width), dtype=np.float32),
-            "ir": spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32),
+            "ir": spaces.Box(0.0, self.config.world.ir.max_range, shape=(3,), dtype=np.float32),
             "battery": spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32),
         })
         self.action_space = spaces.Discrete(3)
@@ -133,6 +154,11 @@ class ExplorationEnv(gym.Env):
 
     # -- helpers ----------------------------------------------------------------
 
+    def perceive(self, obs: dict[str, np.ndarray]) -> Perception:
+        """The controller's perception of an observation (IR decoded back to REP 117)."""
+        ir = decode_ir(obs["ir"], self.config.world.ir.max_range)
+        return perceive(obs["depth"], ir, self.config.perception)
+
     @property
     def grid(self) -> GridMap:
         return self._grid
@@ -184,7 +210,7 @@ class ExplorationEnv(gym.Env):
         self._coverage.see(depth, (x, y, yaw), self.config.world.camera)
         obs = {
             "depth": np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32),
-            "ir": ir.astype(np.float32),
+            "ir": encode_ir(ir, self.config.world.ir.max_range),
             "battery": np.clip(np.nan_to_num(battery, nan=0.0), 0.0, 1.0).astype(np.float32),
         }
         return obs, fresh, perception

@@ -19,6 +19,8 @@ from enum import Enum
 from typing import Callable, Sequence
 
 import numpy as np
+
+from controller.errors import UserInputError
 from scipy import ndimage
 
 TRAIN_SEEDS: range = range(0, 10_000)
@@ -34,7 +36,7 @@ _DOCK_FRONT = (1.5, 0.75)   # depth, width of the approach area that must be fre
 _TRIES = 4000
 
 
-class MapError(ValueError):
+class MapError(UserInputError):
     """Bad map input or a map request that cannot be met."""
 
 
@@ -63,7 +65,7 @@ class MapConfig:
     height_m: float = 10.0
     wall_height: float = 0.8
     obstacle_height_range: tuple[float, float] = (0.4, 0.8)  # >= 0.4 m: the 0.3 m high depth camera must see boxes
-    movable_obstacles: int = 0   # extra boxes NOT in occupancy, that the world may move during an episode
+    movable_obstacles: int = 0   # extra 0.3-0.5 m boxes NOT in occupancy, that the world may move in an episode
     robot_radius: float = 0.175
 
     def __post_init__(self) -> None:
@@ -427,6 +429,8 @@ def is_pose_free(grid: GridMap, x: float, y: float, clearance: float) -> bool:
 def footprint_cells(grid: GridMap, x: float, y: float, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """(rows, cols) of the cells whose rectangle shares interior with the disc (plus the centre's cell), clipped."""
     r, res = _check_clearance("radius", radius), grid.resolution
+    if not (_is_real(x) and _is_real(y)):
+        raise MapError(f"footprint_cells: centre ({x!r}, {y!r}): expected finite metres")
     i0, i1 = max(int(math.floor((y - r) / res)), 0), min(int(math.floor((y + r) / res)), grid.rows - 1)
     j0, j1 = max(int(math.floor((x - r) / res)), 0), min(int(math.floor((x + r) / res)), grid.cols - 1)
     if i0 > i1 or j0 > j1:
@@ -523,7 +527,7 @@ def _place_movable(rng, config, occ, reach, clear, start, dock) -> tuple[Box, ..
     boxes: list[Box] = []
     for _ in range(config.movable_obstacles):
         for t in range(_TRIES if len(tight) else 0):
-            pts = roomy if (t < _TRIES // 2 and len(roomy)) else tight
+            pts = roomy if (t < 200 and len(roomy)) else tight
             hx, hy = (float(v) for v in rng.uniform(0.15, 0.25, 2))
             a, b = pts[int(rng.integers(len(pts)))]
             x, y = (b + 0.5) * h, (a + 0.5) * h

@@ -15,9 +15,10 @@ import pybullet as pb
 
 from hil_sim.config import CameraConfig, DockConfig, IRConfig
 
-# Collision filter groups: rays test only the world, never the robot's own body.
+# Collision filter groups, set on every body: rays test only the world, never the
+# robot's own body. Bit 2 is Bullet's own StaticFilter, so the robot takes bit 4.
 WORLD_GROUP = 1
-ROBOT_GROUP = 2
+ROBOT_GROUP = 4
 
 
 @dataclass(frozen=True)

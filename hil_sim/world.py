@@ -93,8 +93,14 @@ class World:
         half = [box.half_x, box.half_y, box.height / 2]
         col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=self.client)
         vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client)
-        return pb.createMultiBody(0, col, vis, basePosition=[box.x, box.y, box.height / 2],
+        body = pb.createMultiBody(0, col, vis, basePosition=[box.x, box.y, box.height / 2],
                                   physicsClientId=self.client)
+        self._world_filter(body)
+        return body
+
+    def _world_filter(self, body: int) -> None:
+        pb.setCollisionFilterGroupMask(body, -1, sensors.WORLD_GROUP, -1,
+                                       physicsClientId=self.client)
 
     def _add_dock(self) -> int:
         dock = self.grid.dock
@@ -104,8 +110,10 @@ class World:
         vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.95, 0.55, 0.1, 1],
                                    physicsClientId=self.client)
         orn = pb.getQuaternionFromEuler([0, 0, dock.yaw], physicsClientId=self.client)
-        return pb.createMultiBody(0, col, vis, basePosition=[centre[0], centre[1], DOCK_HEIGHT / 2],
+        body = pb.createMultiBody(0, col, vis, basePosition=[centre[0], centre[1], DOCK_HEIGHT / 2],
                                   baseOrientation=orn, physicsClientId=self.client)
+        self._world_filter(body)
+        return body
 
     # -- state --------------------------------------------------------------------
 
@@ -165,14 +173,20 @@ class World:
             raise ValueError(f"duration = {duration}: expected > 0 s")
         substeps = max(1, round(duration / self.config.physics_dt))
         contact = False
+        normals = self._contact_normals()
         for _ in range(substeps):
-            x, y, yaw = self.pose()
-            pb.resetBaseVelocity(self._robot, [linear * math.cos(yaw), linear * math.sin(yaw), 0.0],
-                                 [0.0, 0.0, angular], physicsClientId=self.client)
+            _, _, yaw = self.pose()
+            velocity = np.array([linear * math.cos(yaw), linear * math.sin(yaw), 0.0])
+            for normal in normals:  # a stalled base: no push into what it touches, slide along it
+                into = float(velocity @ normal)
+                if into < 0.0:
+                    velocity -= into * normal
+            pb.resetBaseVelocity(self._robot, velocity.tolist(), [0.0, 0.0, angular], physicsClientId=self.client)
             pb.stepSimulation(physicsClientId=self.client)
             x, y, yaw = self.pose()
             self._set_pose(x, y, yaw)  # planar robot: no roll, pitch or drift in z
-            contact = contact or self._touching()
+            normals = self._contact_normals()
+            contact = contact or bool(normals)
         docked = self.docked()
         dt = substeps * self.config.physics_dt
         self.battery = battery_step(self.battery, self.config.battery, dt, linear, angular, docked)
@@ -182,19 +196,25 @@ class World:
         self.collisions += int(new_collision)
         return StepOutcome(in_contact=contact, new_collision=new_collision, docked=docked)
 
-    def _touching(self) -> bool:
-        """Touching anything but the dock while docked; the dock's own contacts are the charger."""
-        points = pb.getContactPoints(bodyA=self._robot, physicsClientId=self.client)
+    def _contact_normals(self) -> list[np.ndarray]:
+        """Planar unit normals (pointing at the robot) of what it touches.
+
+        The dock's contacts are the charger while docked, not a collision.
+        """
+        normals = []
         docked = None
-        for point in points:
+        for point in pb.getContactPoints(bodyA=self._robot, physicsClientId=self.client):
             if point[8] > CONTACT_DISTANCE:
                 continue
             if point[2] == self._dock_body:
                 docked = self.docked() if docked is None else docked
                 if docked:
                     continue
-            return True
-        return False
+            normal = np.array([point[7][0], point[7][1], 0.0])
+            norm = float(np.linalg.norm(normal))
+            if norm > 1e-9:
+                normals.append(normal / norm)
+        return normals
 
     def move_obstacles(self, rng: np.random.Generator) -> None:
         """Relocate every movable box to a new free place away from the robot (the paper's changes)."""

@@ -40,7 +40,6 @@ def main(args: argparse.Namespace) -> int:
     if args.steps < 1:
         raise UserInputError(f"--steps {args.steps}: expected an integer >= 1")
     out = check_output_dir(args.out)
-    from controller.perception import perceive
     from controller.reactive import ReactivePolicy
     from hil_sim.env import EnvConfig, ExplorationEnv
     from hil_sim.maps import render_map_png, split_of
@@ -55,7 +54,7 @@ def main(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         done = False
         while not done:
-            ranges = perceive(obs["depth"], obs["ir"], config.perception).ranges
+            ranges = env.perceive(obs).ranges
             obs, r, terminated, truncated, info = env.step(policy.act(ranges))
             total_reward += r
             contact_steps += int(info["in_contact"])

@@ -46,7 +46,8 @@ def test_nan_frames():
 def test_seeded_replay():
     a = run(SensorFaults(dropout=0.2, nan_frame=0.1, frozen=0.02), seed=5)
     b = run(SensorFaults(dropout=0.2, nan_frame=0.1, frozen=0.02), seed=5)
-    assert [None if d is None else d.value.tolist() for d in a] == [None if d is None else d.value.tolist() for d in b]
+    assert [None if d is None else np.nan_to_num(d.value, nan=-1).tolist() for d in a] == [
+        None if d is None else np.nan_to_num(d.value, nan=-1).tolist() for d in b]
 
 
 def test_bad_fault_values():

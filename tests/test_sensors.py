@@ -33,12 +33,15 @@ def test_band_minimum_matches_wall_geometry(room_world, distance):
     room_world.reset_robot((x, grid.height_m / 2, 0.0))
     depth = room_world.depth(np.random.default_rng(0))
     band = band_minimum(depth, PerceptionConfig())
-    expected = expected_band_min(face, x, cam)
-    if expected < cam.min_range:
+    # The lowest band row samples the wall between its pixel centre and its lower edge.
+    nearest, farthest = expected_band_min(face, x, cam, 1.0), expected_band_min(face, x, cam, 0.5)
+    assert farthest - nearest < 0.003 * distance
+    if farthest < cam.min_range:
         assert np.isnan(band[30:50]).all()
     else:
         # Z-buffer quantisation is well under a millimetre at these ranges.
-        np.testing.assert_allclose(band[30:50], expected, atol=2e-3)
+        assert np.all(band[30:50] >= nearest - 1e-3) and np.all(band[30:50] <= farthest + 1e-3), (
+            band[30:50], nearest, farthest)
 
 
 def test_wall_too_close_or_too_far_gives_no_return(room_world):

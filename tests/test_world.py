@@ -46,7 +46,7 @@ def test_driving_into_a_wall_is_one_collision_and_no_penetration(world):
     first = contact_steps[0]
     assert outcomes[first].new_collision and not any(o.new_collision for o in outcomes[first + 1:])
     assert world.collisions == 1
-    assert world.pose()[0] <= face - radius + 2e-3
+    assert world.pose()[0] <= face - radius + 3e-3, "at most one physics step of penetration"
     world.step(-0.25, 0.0)  # back off: contact ends
     world.step(-0.25, 0.0)
     assert not world.step(-0.25, 0.0).in_contact

@@ -39,10 +39,14 @@ def east_face(grid: GridMap) -> float:
     return grid.width_m - RES
 
 
-def expected_band_min(face_x: float, robot_x: float, camera, band_row: int = 59, rows: int = 60) -> float:
-    """Depth along the optical axis of the lowest band row looking at a wall x = face_x (yaw 0)."""
+def expected_band_min(face_x: float, robot_x: float, camera, row_offset: float = 0.5, rows: int = 60) -> float:
+    """Depth along the optical axis of the lowest band row looking at a wall x = face_x (yaw 0).
+
+    `row_offset` is where in the bottom row the renderer samples: 0.5 at the pixel centre,
+    1.0 at its lower edge (TinyRenderer samples up to half a pixel off the centre).
+    """
     pitch = math.radians(camera.pitch_deg)
     tan_v = math.tan(math.radians(camera.hfov_deg) / 2) * rows / 80
-    y_n = (1.0 - (band_row + 0.5) / rows * 2.0) * tan_v
+    y_n = (1.0 - (rows - 1 + row_offset) / rows * 2.0) * tan_v
     cam_x = robot_x + camera.mount_forward
     return (face_x - cam_x) / (math.cos(pitch) - y_n * math.sin(pitch))

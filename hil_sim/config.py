@@ -244,7 +244,7 @@ class WorldConfig:
     moving: MovingObstacles = field(default_factory=MovingObstacles)
     # One decision per control period (DESIGN §1 leaves the rate open; docs/world.md).
     control_period_s: float = 0.2
-    physics_dt: float = 0.01
+    physics_dt: float = 0.02
     # None = the map's seeded start; else (x, y, yaw), checked against the map.
     start_pose: tuple[float, float, float] | None = None
 

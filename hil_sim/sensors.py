@@ -35,7 +35,7 @@ def camera_pose(x: float, y: float, yaw: float, cfg: CameraConfig) -> CameraPose
     position = np.array([x + cfg.mount_forward * c, y + cfg.mount_forward * s, cfg.mount_height])
     axis = np.array([math.cos(pitch) * c, math.cos(pitch) * s, math.sin(pitch)])
     up = np.array([-math.sin(pitch) * c, -math.sin(pitch) * s, math.cos(pitch)])
-    right = np.cross(axis, up)
+    right = np.array([s, -c, 0.0])  # axis x up, for a camera with no roll
     return CameraPose(position, axis, up, right)
 
 

@@ -23,6 +23,7 @@ DOCK_WIDTH = 0.3
 DOCK_DEPTH = 0.1
 DOCK_HEIGHT = 0.5  # a charging dock with a fiducial board the camera can see
 CONTACT_DISTANCE = 1e-3
+MAX_SHAPES_PER_BODY = 16
 
 
 @dataclass(frozen=True)
@@ -71,8 +72,7 @@ class World:
         )
         pb.createMultiBody(0, -1, floor, basePosition=[grid.width_m / 2, grid.height_m / 2, -0.005],
                            physicsClientId=client)
-        for box in grid.walls:
-            self._add_box(box, [0.6, 0.6, 0.65, 1.0])
+        self._add_walls(grid.walls)
         self._movable_bodies = [self._add_box(b, [0.7, 0.45, 0.3, 1.0]) for b in grid.movable]
         self.movable = list(grid.movable)
         self._dock_body = self._add_dock()
@@ -88,6 +88,23 @@ class World:
                                        physicsClientId=client)
         start = self.config.start_pose if self.config.start_pose is not None else grid.start
         self.reset_robot(start)
+
+    def _add_walls(self, walls: tuple[Box, ...]) -> None:
+        """Static boxes as compound bodies of at most 16 boxes each (pybullet's limit on
+        shape arrays: more are silently dropped): fewer broadphase entries make a physics
+        step 2-3x faster than one body per box, and render the same."""
+        client = self.client
+        for k in range(0, len(walls), MAX_SHAPES_PER_BODY):
+            chunk = walls[k:k + MAX_SHAPES_PER_BODY]
+            halves = [[b.half_x, b.half_y, b.height / 2] for b in chunk]
+            centres = [[b.x, b.y, b.height / 2] for b in chunk]
+            col = pb.createCollisionShapeArray([pb.GEOM_BOX] * len(chunk), halfExtents=halves,
+                                               collisionFramePositions=centres, physicsClientId=client)
+            vis = pb.createVisualShapeArray([pb.GEOM_BOX] * len(chunk), halfExtents=halves,
+                                            visualFramePositions=centres,
+                                            rgbaColors=[[0.6, 0.6, 0.65, 1.0]] * len(chunk),
+                                            physicsClientId=client)
+            self._world_filter(pb.createMultiBody(0, col, vis, physicsClientId=client))
 
     def _add_box(self, box: Box, rgba: list[float]) -> int:
         half = [box.half_x, box.half_y, box.height / 2]
@@ -143,14 +160,14 @@ class World:
         self.collisions = 0
 
     def _set_pose(self, x: float, y: float, yaw: float) -> None:
-        orn = pb.getQuaternionFromEuler([0, 0, yaw], physicsClientId=self.client)
+        orn = (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
         pb.resetBasePositionAndOrientation(self._robot, [x, y, self.config.robot.height / 2], orn,
                                            physicsClientId=self.client)
 
     def pose(self) -> tuple[float, float, float]:
-        pos, orn = pb.getBasePositionAndOrientation(self._robot, physicsClientId=self.client)
-        yaw = pb.getEulerFromQuaternion(orn, physicsClientId=self.client)[2]
-        return float(pos[0]), float(pos[1]), float(yaw)
+        pos, (qx, qy, qz, qw) = pb.getBasePositionAndOrientation(self._robot, physicsClientId=self.client)
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        return float(pos[0]), float(pos[1]), yaw
 
     def docked(self) -> bool:
         """Charging contacts touch: aligned with the dock within the configured tolerances."""
@@ -174,14 +191,14 @@ class World:
         substeps = max(1, round(duration / self.config.physics_dt))
         contact = False
         normals = self._contact_normals()
+        _, _, yaw = self.pose()
         for _ in range(substeps):
-            _, _, yaw = self.pose()
-            velocity = np.array([linear * math.cos(yaw), linear * math.sin(yaw), 0.0])
-            for normal in normals:  # a stalled base: no push into what it touches, slide along it
-                into = float(velocity @ normal)
+            vx, vy = linear * math.cos(yaw), linear * math.sin(yaw)
+            for nx, ny in normals:  # a stalled base: no push into what it touches, slide along it
+                into = vx * nx + vy * ny
                 if into < 0.0:
-                    velocity -= into * normal
-            pb.resetBaseVelocity(self._robot, velocity.tolist(), [0.0, 0.0, angular], physicsClientId=self.client)
+                    vx, vy = vx - into * nx, vy - into * ny
+            pb.resetBaseVelocity(self._robot, [vx, vy, 0.0], [0.0, 0.0, angular], physicsClientId=self.client)
             pb.stepSimulation(physicsClientId=self.client)
             x, y, yaw = self.pose()
             self._set_pose(x, y, yaw)  # planar robot: no roll, pitch or drift in z
@@ -196,7 +213,7 @@ class World:
         self.collisions += int(new_collision)
         return StepOutcome(in_contact=contact, new_collision=new_collision, docked=docked)
 
-    def _contact_normals(self) -> list[np.ndarray]:
+    def _contact_normals(self) -> list[tuple[float, float]]:
         """Planar unit normals (pointing at the robot) of what it touches.
 
         The dock's contacts are the charger while docked, not a collision.
@@ -210,10 +227,10 @@ class World:
                 docked = self.docked() if docked is None else docked
                 if docked:
                     continue
-            normal = np.array([point[7][0], point[7][1], 0.0])
-            norm = float(np.linalg.norm(normal))
+            nx, ny = point[7][0], point[7][1]
+            norm = math.hypot(nx, ny)
             if norm > 1e-9:
-                normals.append(normal / norm)
+                normals.append((nx / norm, ny / norm))
         return normals
 
     def move_obstacles(self, rng: np.random.Generator) -> None:

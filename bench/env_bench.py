@@ -35,12 +35,14 @@ def _steps_per_second(env, steps: int, rng: np.random.Generator) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def _vector_steps_per_second(steps: int) -> float:
+def _vector_steps_per_second(steps: int, asynchronous: bool) -> float:
+    """Two envs stepped together: in two worker processes, or one after the other here."""
     import gymnasium as gym
 
-    import hil_sim  # noqa: F401  (registers the env id in the workers)
+    import hil_sim
 
-    vec = gym.vector.AsyncVectorEnv([lambda: gym.make(hil_sim.ENV_ID) for _ in range(2)])
+    kind = gym.vector.AsyncVectorEnv if asynchronous else gym.vector.SyncVectorEnv
+    vec = kind([lambda: gym.make(hil_sim.ENV_ID) for _ in range(2)])
     try:
         vec.reset(seed=1)
         rng = np.random.default_rng(1)
@@ -52,6 +54,21 @@ def _vector_steps_per_second(steps: int) -> float:
         return 2 * steps / (time.perf_counter() - t0)
     finally:
         vec.close()
+
+
+def _env_rates(config: EnvConfig, steps: int) -> tuple[float, float]:
+    """(env steps/s, bare-render renders/s) over the same maps, episodes of 250 steps."""
+    env = ExplorationEnv(config)
+    try:
+        rates, renders = [], []
+        rng = np.random.default_rng(2)
+        for episode in range(max(steps // 250, 1)):
+            env.reset(seed=episode)
+            rates.append(_steps_per_second(env, 250, rng))
+            renders.append(1.0 / float(np.median(timings(_bare_render(env, 80, 60), 50))))
+        return float(np.mean(rates)), float(np.mean(renders))
+    finally:
+        env.close()
 
 
 def run(quick: bool = False) -> list[Result]:
@@ -66,22 +83,26 @@ def run(quick: bool = False) -> list[Result]:
         bare640 = timings(_bare_render(env, 640, 480), max(n // 50, 5), warmup=1)
         period = timings(lambda: env.world.step(0.0, 0.0), n)
         substeps = env.config.world.physics_substeps
-        bare_physics = timings(lambda: [pb.stepSimulation(physicsClientId=env.world.client) for _ in range(substeps)], n)
-        env.reset(seed=0)
-        single = _steps_per_second(env, n, np.random.default_rng(2))
-        render_rate = 1.0 / float(np.median(bare80))
+        bare_physics = timings(
+            lambda: [pb.stepSimulation(physicsClientId=env.world.client) for _ in range(substeps)], n)
     finally:
         env.close()
-    vector = _vector_steps_per_second(n // 2)
+    mix, mix_render = _env_rates(EnvConfig(), 2 * n)
+    maze, maze_render = _env_rates(EnvConfig(families=("dead_ends",)), n)
+    vector = _vector_steps_per_second(n // 2, asynchronous=True)
+    serial = _vector_steps_per_second(n // 2, asynchronous=False)
     ms = 1e3
     return [
-        result("env.step (80x60 render+physics)", single, "steps/s", "pybullet bare render 80x60", render_rate,
+        result("env.step, training mix", mix, "steps/s", "bare 80x60 render alone, same maps", mix_render,
                ">= 400"),
+        result("env.step, dead_ends (worst)", maze, "steps/s", "bare 80x60 render alone, same maps", maze_render),
         result("env.render_80x60 p50", np.median(ours80) * ms, "ms", "pybullet getCameraImage 80x60",
                np.median(bare80) * ms),
+        result("env.render_80x60 p99", np.percentile(ours80, 99) * ms, "ms", "pybullet getCameraImage p99",
+               np.percentile(bare80, 99) * ms),
         result("env.render_640x480 p50", np.median(ours640) * ms, "ms", "pybullet getCameraImage 640x480",
                np.median(bare640) * ms),
         result("world.control_period p50", np.median(period) * ms, "ms", f"bare stepSimulation x{substeps}",
                np.median(bare_physics) * ms),
-        result("env.vector 2 procs (Async)", vector, "steps/s", "env.step, one process", single),
+        result("env.vector 2 procs (Async)", vector, "steps/s", "same 2 envs in 1 proc (Sync)", serial),
     ]

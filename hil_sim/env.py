@@ -223,8 +223,10 @@ class ExplorationEnv(gym.Env):
         return np.full_like(readings[name], np.nan)
 
     def _info(self, fresh, *, collision, in_contact, docked, perception) -> dict[str, Any]:
+        """Flat and numeric, so a vector env merges it cheaply."""
         x, y, yaw = self.world.pose()
         battery = self.world.battery_reading()
+        dock = self.world.dock_pose(self._rng)
         return {
             "pose": np.array([x, y, yaw]),
             "collision": bool(collision),
@@ -234,9 +236,12 @@ class ExplorationEnv(gym.Env):
             "seen": self._coverage.seen_fraction,
             "steps": self._steps,
             "docked": bool(docked),
-            "battery": battery,
-            "dock_pose": self.world.dock_pose(self._rng),
-            "sensor_fresh": fresh,
+            "battery": battery.percentage,
+            "battery_status": battery.power_supply_status,
+            "dock_seen": dock is not None,
+            "dock_pose": np.array(dock if dock is not None else (0.0, 0.0, 0.0)),  # valid if dock_seen
+            "sensor_fresh": np.array([fresh["depth"], fresh["ir"], fresh["battery"]]),
             "nearest": float(perception.ranges.min()),
-            "map": (self._grid.family.value, self._grid.seed),
+            "map_family": self._grid.family.value,
+            "map_seed": self._grid.seed,
         }

@@ -169,6 +169,11 @@ class World:
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
         return float(pos[0]), float(pos[1]), yaw
 
+    @property
+    def bumper(self) -> bool:
+        """The bumper switch: touching an obstacle at the end of the last control period."""
+        return self._in_contact
+
     def docked(self) -> bool:
         """Charging contacts touch: aligned with the dock within the configured tolerances."""
         dock = self.grid.dock

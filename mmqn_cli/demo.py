@@ -69,7 +69,7 @@ def main(args: argparse.Namespace) -> int:
     finally:
         env.close()
     print(f"map            {args.family} seed {args.map_seed} ({split_of(args.map_seed)})")
-    print(f"policy         reactive baseline (turn away from the nearer side, else forward)")
+    print("policy         reactive baseline (turn away from the nearer side, else forward)")
     print(f"steps          {steps} ({steps * config.world.control_period_s:.0f} s simulated)")
     print(f"coverage       {info['coverage']:.1%} of reachable cells visited, {info['seen']:.1%} seen by the camera")
     print(f"collisions     {info['collisions']} distinct contacts, {contact_steps} steps in contact")

@@ -45,7 +45,7 @@ def test_band_minimum_matches_wall_geometry(room_world, distance):
 
 
 def test_wall_too_close_or_too_far_gives_no_return(room_world):
-    grid, cam = room_world.grid, NO_NOISE.camera
+    grid = room_world.grid
     face = east_face(grid)
     room_world.reset_robot((face - 0.35, grid.height_m / 2, 0.0))  # camera 0.25 m from the wall
     near = room_world.depth(np.random.default_rng(0))

@@ -35,25 +35,41 @@ def valid_depth(depth: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
         return np.isfinite(depth) & (depth >= cfg.min_range) & (depth <= cfg.max_range)
 
 
+def block_edges(size: int, blocks: int) -> np.ndarray:
+    """Start index of each of `blocks` near-equal blocks over `size` pixels (any size >= blocks)."""
+    return (np.arange(blocks) * size) // blocks
+
+
 def band_minimum(depth: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
     """Per column of the 80 x 60 grid, the nearest valid return in the band; NaN where none.
 
-    Any resolution that divides into the grid works: each of the 80 x 60 cells is the
-    minimum over its block of valid pixels (so a thin pole is never averaged away),
-    and only the image rows inside the band are read.
+    Any resolution works: each of the 80 x 60 cells is the minimum over its block of
+    valid pixels (so a thin pole is never averaged away; for sizes that do not divide
+    evenly the blocks differ by one pixel), and only the image rows inside the band are
+    read. Raises ValueError for an image that is not 2-D, not a float or unsigned
+    integer type, or smaller than 80 x 60.
     """
+    if depth.ndim != 2:
+        raise ValueError(f"depth image of shape {depth.shape}: expected a 2-D array (rows, columns)")
     height, width = depth.shape
-    if height % cfg.rows or width % cfg.columns:
-        raise ValueError(
-            f"depth image {width} x {height}: expected a size that is a whole multiple of "
-            f"{cfg.columns} x {cfg.rows}"
-        )
-    by, bx = height // cfg.rows, width // cfg.columns
+    if height < cfg.rows or width < cfg.columns:
+        raise ValueError(f"depth image {width} x {height}: expected at least {cfg.columns} x {cfg.rows} pixels")
+    if depth.dtype.kind not in "fu":
+        raise ValueError(f"depth image of dtype {depth.dtype}: expected float metres or uint16 millimetres")
     r0, r1 = cfg.band_rows
-    band = depth[r0 * by:r1 * by].astype(np.float32, copy=False)
-    masked = np.where(valid_depth(band, cfg), band, np.inf)
-    per_column = masked.reshape((r1 - r0) * by, cfg.columns, bx).min(axis=(0, 2))
-    return np.where(np.isfinite(per_column), per_column, np.nan).astype(np.float32)
+    row_edges = block_edges(height, cfg.rows)
+    top = row_edges[r0]
+    bottom = row_edges[r1] if r1 < cfg.rows else height
+    band = depth[top:bottom]
+    if band.dtype.kind == "u":  # 16UC1 millimetres (REP 118: 0 = no return)
+        band = band.astype(np.float32) * np.float32(0.001)
+    masked = np.where(valid_depth(band, cfg), band, np.float32(np.inf)).astype(np.float32, copy=False)
+    rows_min = masked.min(axis=0)
+    if width % cfg.columns == 0:
+        per_column = rows_min.reshape(cfg.columns, width // cfg.columns).min(axis=1)
+    else:
+        per_column = np.minimum.reduceat(rows_min, block_edges(width, cfg.columns))
+    return np.where(np.isfinite(per_column), per_column, np.float32(np.nan)).astype(np.float32)
 
 
 def fuse(band: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig) -> Perception:

@@ -1,0 +1,351 @@
+"""Kalman filters for the noisy real-robot sensors (the paper's "Implementation in a real robot").
+
+Two filters, both 1-D random walks per channel (x_k = x_{k-1} + w, w ~ N(0, q dt); z = x + v):
+
+- `ColumnFilter` smooths the 80 per-column band minima of the depth camera, vectorised in
+  numpy (one update is a few dozen ufunc calls on 80-element arrays, no per-column loop).
+- `RangeFilter` smooths the three IR rangers with filterpy's `KalmanFilter`, one per sensor,
+  and keeps REP 117's -Inf / +Inf / NaN meanings.
+
+The filter is a safety component before it is a smoother, so its gate is asymmetric:
+
+- An innovation *farther* than the estimate by more than `gate_sigma` standard deviations of
+  the innovation (sqrt(P + R)) is rejected: a single far spike (a dropout-like outlier, a
+  multipath return) must not make an obstacle vanish. `far_confirmations` (3) consecutive
+  far rejections mean the obstacle really left, and the column re-initialises at the 3rd.
+  Steps without a measurement neither extend nor break that run.
+- An innovation *nearer* than the estimate beyond the gate re-initialises at the
+  measurement at once: a possible obstacle that just appeared is never smoothed away.
+- Inside the gate the usual update applies; after it the estimate is never more than
+  3 sqrt(R) farther than the measurement (the residual (1 - K) y <= 3 R / sqrt(P + R)), so
+  the lag towards an approaching obstacle is bounded by the measurement noise, whatever q is.
+
+Tuning (defaults; the measurements behind them are in docs/kalman.md):
+
+- R(z) = (r_base + r_quadratic z^2)^2. Kinect-class axial noise grows with z^2 (Khoshelham &
+  Elberink 2012: about 1.4 mm z^2 random error plus disparity quantisation of about
+  2.85e-3 z^2 m per step); r_quadratic = 0.0025 /m is the simulator's per-pixel sigma, and
+  r_base = 5 mm covers the near-range floor (calibration, edges, the band minimum's
+  choice of pixel). The band minimum of many noisy pixels is less noisy than one pixel but
+  biased low; a too-large R only widens the gate and slows the filter by a little, a too-small
+  one makes noise trip the gate, so the per-pixel figure is the safe side.
+- q = 0.5 m^2/s. The filter does not know the action, so q must cover the fastest honest
+  change of a column's range: turning at 0.8 rad/s a column sweeps about 64 columns a second,
+  and on a wall seen at the edge of the field of view the range then changes by 1-2 m/s. A
+  random walk that follows such a ramp without tripping the far gate every step needs
+  sqrt(q dt) of the order of the per-step change, i.e. q of the order of rate^2 dt. Smaller q
+  smooths more on a static scene but gates out honest motion (held for up to three steps).
+- unknown_variance = 4 m^2 (sigma 2 m): a column with no return holds its last estimate for
+  unknown_variance / q = 8 s, then reports max_range and `unknown`. Holding is the safe side:
+  the Kinect loses returns closer than 0.5 m, exactly when the obstacle matters.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from controller.errors import UserInputError
+
+IR_SENSORS = 3  # left, centre, right (DESIGN §1)
+
+
+def _check_config(owner: object) -> None:
+    """Every float field finite and > 0, every int field an int >= 1, naming the bad one."""
+    for f in fields(owner):  # type: ignore[arg-type]
+        value = getattr(owner, f.name)
+        name = f"{type(owner).__name__}.{f.name} = {value!r}"
+        if f.type in ("int", int):
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+                raise UserInputError(f"{name}: expected an integer >= 1")
+        elif f.type in ("float", float):
+            ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+            if not ok or not math.isfinite(value) or value <= 0:
+                raise UserInputError(f"{name}: expected a finite number > 0")
+
+
+def _check_dt(dt: float) -> float:
+    try:
+        value = float(dt)
+    except (TypeError, ValueError):
+        raise ValueError(f"dt = {dt!r}: expected a finite number of seconds > 0") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"dt = {dt!r}: expected a finite number of seconds > 0")
+    return value
+
+
+def _check_shape(name: str, array: np.ndarray, shape: tuple[int, ...]) -> None:
+    if array.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, found {array.shape}")
+
+
+def _state_array(state: dict[str, np.ndarray], key: str, shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    if key not in state:
+        raise ValueError(f"state: missing {key!r} (expected keys x, P, seen, far_count)")
+    array = np.asarray(state[key])
+    _check_shape(f"state[{key!r}]", array, shape)
+    return array.astype(dtype, copy=True)
+
+
+# -- depth columns -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ColumnFilterConfig:
+    columns: int = 80
+    process_noise: float = 0.5       # q, m^2/s: covers a turning robot (module docstring)
+    r_base: float = 0.005            # m
+    r_quadratic: float = 0.0025      # 1/m; sigma(z) = r_base + r_quadratic z^2
+    initial_variance: float = 1.0    # m^2, the variance of a column never measured yet
+    gate_sigma: float = 3.0          # innovation gate, in standard deviations of the innovation
+    max_range: float = 5.0           # reported for an unknown column; farther readings clip to it
+    unknown_variance: float = 4.0    # m^2: a column whose variance exceeds this is unknown
+    far_confirmations: int = 3       # consecutive far rejections that re-initialise a column
+
+    def __post_init__(self) -> None:
+        _check_config(self)
+
+
+@dataclass(frozen=True)
+class ColumnEstimate:
+    ranges: np.ndarray    # (columns,) float32 metres; unknown columns = max_range
+    variance: np.ndarray  # (columns,) float64 m^2
+    unknown: np.ndarray   # (columns,) bool: never measured, or variance > unknown_variance
+    rejected: np.ndarray  # (columns,) bool: this step's measurement was gated out (far spike)
+
+
+class ColumnFilter:
+    """The 80 depth columns as independent 1-D Kalman filters, updated together."""
+
+    def __init__(self, config: ColumnFilterConfig = ColumnFilterConfig()) -> None:
+        self.config = config
+        n = config.columns
+        self._x = np.empty(n)
+        self._p = np.empty(n)
+        self._seen = np.empty(n, dtype=bool)
+        self._far_count = np.empty(n, dtype=np.int64)
+        # Scratch buffers: the update reuses them so that only its outputs allocate.
+        self._r = np.empty(n)
+        self._s = np.empty(n)
+        self._y = np.empty(n)
+        self._k = np.empty(n)
+        self.reset()
+
+    def reset(self) -> None:
+        c = self.config
+        self._x.fill(c.max_range)
+        self._p.fill(c.initial_variance)
+        self._seen.fill(False)
+        self._far_count.fill(0)
+
+    def update(self, z: np.ndarray, dt: float) -> ColumnEstimate:
+        """One control step: predict by dt, then fold in the per-column band minima z (metres).
+
+        NaN, +-Inf, zero and negative entries are no measurement for that column; readings
+        beyond max_range count as max_range (the camera cannot tell them apart).
+        """
+        dt = _check_dt(dt)
+        z = np.asarray(z)
+        c = self.config
+        _check_shape("z", z, (c.columns,))
+        x, p, r, s, y, k = self._x, self._p, self._r, self._s, self._y, self._k
+
+        # NaN compares False both ways, so this needs no errstate (which costs microseconds).
+        valid = (z > 0.0) & (z < np.inf)
+        zc = np.minimum(z, c.max_range, dtype=np.float64)
+        np.copyto(zc, 0.0, where=~valid)  # invalid entries become harmless numbers
+
+        p += c.process_noise * dt
+        unknown_before = ~self._seen
+        unknown_before |= p > c.unknown_variance
+
+        np.multiply(zc, zc, out=r)
+        r *= c.r_quadratic
+        r += c.r_base
+        np.square(r, out=r)
+        np.add(p, r, out=s)
+        np.subtract(zc, x, out=y)
+
+        # |y| > gate sigma(innovation), as y^2 > gate^2 S: no square root.
+        outside = np.square(y) > (c.gate_sigma * c.gate_sigma) * s
+        far = outside & (y > 0.0)
+        far &= valid
+        far &= ~unknown_before
+        confirmed = far & (self._far_count >= c.far_confirmations - 1)
+        rejected = far & ~confirmed
+        init = outside | unknown_before
+        init &= valid
+        init &= ~rejected
+        accept = valid & ~init
+        accept &= ~rejected
+
+        np.divide(p, s, out=k)
+        np.multiply(k, y, out=y)
+        np.add(x, y, out=x, where=accept)
+        np.multiply(k, r, out=k)          # K R = P R / (P + R), the posterior variance
+        np.copyto(p, k, where=accept)
+        np.copyto(x, zc, where=init)
+        np.copyto(p, r, where=init)
+
+        np.add(self._far_count, 1, out=self._far_count, where=rejected)
+        np.copyto(self._far_count, 0, where=valid & ~rejected)
+        self._seen |= valid
+
+        unknown = ~self._seen
+        unknown |= p > c.unknown_variance
+        ranges = x.astype(np.float32)
+        np.copyto(ranges, np.float32(c.max_range), where=unknown)
+        return ColumnEstimate(ranges=ranges, variance=p.copy(), unknown=unknown, rejected=rejected)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Plain arrays for a checkpoint (.npz, allow_pickle=False); an exact round trip."""
+        return {
+            "x": self._x.copy(),
+            "P": self._p.copy(),
+            "seen": self._seen.copy(),
+            "far_count": self._far_count.copy(),
+        }
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        shape = (self.config.columns,)
+        # Validate everything before touching the filter, so a bad checkpoint changes nothing.
+        x = _state_array(state, "x", shape, np.float64)
+        p = _state_array(state, "P", shape, np.float64)
+        seen = _state_array(state, "seen", shape, bool)
+        far_count = _state_array(state, "far_count", shape, np.int64)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p)) and np.all(p > 0)):
+            raise ValueError("state: x must be finite and P finite and > 0")
+        self._x[:], self._p[:], self._seen[:], self._far_count[:] = x, p, seen, far_count
+
+
+# -- IR rangers --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RangeFilterConfig:
+    min_range: float = 0.1
+    max_range: float = 1.5
+    process_noise: float = 0.5       # q, m^2/s: the rangers turn with the robot, as the columns do
+    noise_sigma: float = 0.01        # m; R = (noise_sigma + noise_relative z)^2
+    noise_relative: float = 0.02
+    gate_sigma: float = 3.0
+    unknown_variance: float = 0.25   # m^2 (sigma 0.5 m): hold an estimate through NaNs for 0.5 s
+    far_confirmations: int = 3
+
+    def __post_init__(self) -> None:
+        _check_config(self)
+        if self.max_range <= self.min_range:
+            raise UserInputError(
+                f"RangeFilterConfig.max_range = {self.max_range!r}: expected > min_range ({self.min_range!r})"
+            )
+
+
+class RangeFilter:
+    """Three IR rangers (left, centre, right), each a filterpy KalmanFilter, REP 117 in and out.
+
+    - -Inf (or a finite reading under min_range): output -Inf at once and re-initialise the
+      filter at min_range, so "too close" is never smoothed and a later far reading is gated
+      like any far jump (a one-step far spike does not clear it).
+    - +Inf (or a finite reading over max_range): output +Inf and mark the filter clear; the
+      next finite reading initialises it.
+    - NaN: predict only; output the estimate while its variance is within unknown_variance,
+      else (or with no estimate) NaN.
+    - Finite: predict and update, with the same near/far gate as the depth columns.
+    """
+
+    def __init__(self, config: RangeFilterConfig = RangeFilterConfig()) -> None:
+        self.config = config
+        self._filters = [self._new_filter() for _ in range(IR_SENSORS)]
+        self._has_estimate = [False] * IR_SENSORS
+        self._far_count = [0] * IR_SENSORS
+        self.reset()
+
+    @staticmethod
+    def _new_filter() -> KalmanFilter:
+        kf = KalmanFilter(dim_x=1, dim_z=1)
+        kf.F = np.eye(1)
+        kf.H = np.eye(1)
+        return kf
+
+    def reset(self) -> None:
+        for i, kf in enumerate(self._filters):
+            kf.x = np.array([[self.config.max_range]])
+            kf.P = np.eye(1)
+            self._has_estimate[i] = False
+            self._far_count[i] = 0
+
+    def _noise(self, z: float) -> float:
+        c = self.config
+        return (c.noise_sigma + c.noise_relative * z) ** 2
+
+    def _initialise(self, i: int, z: float) -> None:
+        kf = self._filters[i]
+        kf.x = np.array([[z]])
+        kf.P = np.array([[self._noise(z)]])
+        self._has_estimate[i] = True
+        self._far_count[i] = 0
+
+    def _step(self, i: int, z: float, dt: float) -> float:
+        c, kf = self.config, self._filters[i]
+        kf.predict(Q=c.process_noise * dt)
+        if math.isnan(z):
+            known = self._has_estimate[i] and kf.P[0, 0] <= c.unknown_variance
+            return float(kf.x[0, 0]) if known else math.nan
+        if z < c.min_range:  # includes -Inf
+            self._initialise(i, c.min_range)
+            return -math.inf
+        if z > c.max_range:  # includes +Inf
+            self._has_estimate[i] = False
+            self._far_count[i] = 0
+            return math.inf
+        if not self._has_estimate[i] or kf.P[0, 0] > c.unknown_variance:
+            self._initialise(i, z)
+            return z
+        r = self._noise(z)
+        y = z - kf.x[0, 0]
+        outside = y * y > c.gate_sigma * c.gate_sigma * (kf.P[0, 0] + r)
+        if outside and y < 0.0:
+            self._initialise(i, z)
+            return z
+        if outside:
+            self._far_count[i] += 1
+            if self._far_count[i] >= c.far_confirmations:
+                self._initialise(i, z)
+                return z
+            return float(kf.x[0, 0])
+        kf.update(z, R=r)
+        self._far_count[i] = 0
+        return float(kf.x[0, 0])
+
+    def update(self, ranges: np.ndarray, dt: float) -> np.ndarray:
+        """(3,) REP 117 readings in, (3,) float32 REP 117 values out."""
+        dt = _check_dt(dt)
+        ranges = np.asarray(ranges, dtype=np.float64)
+        _check_shape("ranges", ranges, (IR_SENSORS,))
+        out = [self._step(i, z, dt) for i, z in enumerate(ranges.tolist())]
+        return np.array(out, dtype=np.float32)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        return {
+            "x": np.array([kf.x[0, 0] for kf in self._filters]),
+            "P": np.array([kf.P[0, 0] for kf in self._filters]),
+            "seen": np.array(self._has_estimate, dtype=bool),
+            "far_count": np.array(self._far_count, dtype=np.int64),
+        }
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        shape = (IR_SENSORS,)
+        x = _state_array(state, "x", shape, np.float64)
+        p = _state_array(state, "P", shape, np.float64)
+        seen = _state_array(state, "seen", shape, bool)
+        far_count = _state_array(state, "far_count", shape, np.int64)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p)) and np.all(p > 0)):
+            raise ValueError("state: x must be finite and P finite and > 0")
+        for i, kf in enumerate(self._filters):
+            kf.x = np.array([[x[i]]])
+            kf.P = np.array([[p[i]]])
+            self._has_estimate[i] = bool(seen[i])
+            self._far_count[i] = int(far_count[i])

@@ -1,0 +1,61 @@
+"""The safety shield (DESIGN §4), independent of the learned policy.
+
+It never lets the robot drive forward into something close or unknown ahead; it
+turns toward the freer side instead, and counts every veto.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.reward import FORWARD, LEFT, RIGHT
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    stop_distance: float = 0.35          # safety_stop_distance, metres, from the rim (IR) or camera
+    ahead_columns: tuple[int, int] = (20, 60)   # the centre IR sensor's section
+    left_columns: tuple[int, int] = (0, 20)
+    right_columns: tuple[int, int] = (60, 80)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.stop_distance) and 0.0 < self.stop_distance < 5.0):
+            raise ValueError(f"safety_stop_distance = {self.stop_distance!r}: expected metres in (0, 5)")
+
+
+@dataclass(frozen=True)
+class ShieldDecision:
+    action: int
+    vetoed: bool
+    reason: str
+
+
+def ahead_blocked(ranges: np.ndarray, unknown: np.ndarray, ir_centre: float, ir_centre_valid: bool,
+                  cfg: ShieldConfig) -> str | None:
+    """Why forward is unsafe, or None. REP 117 for the IR: -Inf too close, +Inf clear, NaN invalid."""
+    c0, c1 = cfg.ahead_columns
+    if float(np.min(ranges[c0:c1])) < cfg.stop_distance:
+        return "obstacle ahead"
+    if ir_centre_valid and (ir_centre == -np.inf or ir_centre < cfg.stop_distance):
+        return "obstacle ahead (IR)"
+    if bool(np.all(unknown[c0:c1])) and not ir_centre_valid:
+        return "ahead unknown: no depth return and no valid IR"
+    return None
+
+
+def freer_turn(ranges: np.ndarray, cfg: ShieldConfig) -> int:
+    """Turn toward the side with more room (column 0 is the robot's left)."""
+    (l0, l1), (r0, r1) = cfg.left_columns, cfg.right_columns
+    return LEFT if float(np.min(ranges[l0:l1])) >= float(np.min(ranges[r0:r1])) else RIGHT
+
+
+def shield(action: int, ranges: np.ndarray, unknown: np.ndarray, ir_centre: float, ir_centre_valid: bool,
+           cfg: ShieldConfig) -> ShieldDecision:
+    if action != FORWARD:
+        return ShieldDecision(action, False, "")
+    reason = ahead_blocked(ranges, unknown, ir_centre, ir_centre_valid, cfg)
+    if reason is None:
+        return ShieldDecision(action, False, "")
+    return ShieldDecision(freer_turn(ranges, cfg), True, reason)

@@ -20,24 +20,31 @@ The filter is a safety component before it is a smoother, so its gate is asymmet
   3 sqrt(R) farther than the measurement (the residual (1 - K) y <= 3 R / sqrt(P + R)), so
   the lag towards an approaching obstacle is bounded by the measurement noise, whatever q is.
 
-Tuning (defaults; the measurements behind them are in docs/kalman.md):
+Tuning of the defaults, measured in the pybullet world (rooms, cluttered, corridors, dead
+ends; reactive policy with random turns; 6,000 steps at 5 Hz and 12,000 at 20 Hz):
 
 - R(z) = (r_base + r_quadratic z^2)^2. Kinect-class axial noise grows with z^2 (Khoshelham &
-  Elberink 2012: about 1.4 mm z^2 random error plus disparity quantisation of about
-  2.85e-3 z^2 m per step); r_quadratic = 0.0025 /m is the simulator's per-pixel sigma, and
-  r_base = 5 mm covers the near-range floor (calibration, edges, the band minimum's
-  choice of pixel). The band minimum of many noisy pixels is less noisy than one pixel but
-  biased low; a too-large R only widens the gate and slows the filter by a little, a too-small
-  one makes noise trip the gate, so the per-pixel figure is the safe side.
+  Elberink 2012); r_quadratic = 0.0025 /m is the simulator's per-pixel sigma and r_base = 5 mm
+  a floor for calibration and edge pixels. The band minimum over 20 noisy rows is less noisy
+  than one pixel but biased low (sim: std 4 / 16 / 37 mm and bias 0 / -6 / -31 mm at 1 / 2.5 /
+  4.5 m, against a model sigma of 8 / 21 / 56 mm). The model is kept 1.3-2x wide because a
+  real Kinect adds disparity quantisation and flying pixels, and a too-small R makes noise trip
+  the gate while a too-large one only widens it.
 - q = 0.5 m^2/s. The filter does not know the action, so q must cover the fastest honest
-  change of a column's range: turning at 0.8 rad/s a column sweeps about 64 columns a second,
-  and on a wall seen at the edge of the field of view the range then changes by 1-2 m/s. A
-  random walk that follows such a ramp without tripping the far gate every step needs
-  sqrt(q dt) of the order of the per-step change, i.e. q of the order of rate^2 dt. Smaller q
-  smooths more on a static scene but gates out honest motion (held for up to three steps).
-- unknown_variance = 4 m^2 (sigma 2 m): a column with no return holds its last estimate for
-  unknown_variance / q = 8 s, then reports max_range and `unknown`. Holding is the safe side:
-  the Kinect loses returns closer than 0.5 m, exactly when the obstacle matters.
+  change of a column's range: turning at 0.8 rad/s a column sweeps about 64 columns a second
+  and a wall near the edge of the view changes range by 1-2 m/s. Smaller q buys nothing here:
+  the median error while moving is about 3 mm, raw and filtered alike, for any q in
+  [0.02, 2], while the share of readings gated out grows (5 Hz: 3% at q = 0.5, 7% at
+  q = 0.02), each held for up to two steps. A static scene would reward a small q; a moving
+  robot never has one.
+- unknown_variance = 4 m^2: a column with no return holds its estimate for unknown_variance / q
+  = 8 s. Most no-returns are not open space: the Kinect sees nothing closer than 0.5 m, and in
+  the sim 24-36% of column-steps have the true band minimum under 0.5 m against 2% beyond
+  5 m. Holding for 8 s cuts the column-steps that are under 0.5 m yet reported beyond 1 m from
+  35% of all (raw) to 15% at 5 Hz (2 s hold: 28%, 1 s: 31%), and from 21% to 3.5% at 20 Hz;
+  the price is 1.5% (5 Hz) and 0.2% (20 Hz) of column-steps holding a stale value under 1 m
+  where the truth is beyond 2 m. Reporting a column over 10 cm farther than a true 0.5-1 m:
+  under 1e-4 of column-steps for every setting tried.
 """
 
 from __future__ import annotations
@@ -228,11 +235,11 @@ class ColumnFilter:
 class RangeFilterConfig:
     min_range: float = 0.1
     max_range: float = 1.5
-    process_noise: float = 0.5       # q, m^2/s: the rangers turn with the robot, as the columns do
+    process_noise: float = 0.1       # q, m^2/s (class docstring)
     noise_sigma: float = 0.01        # m; R = (noise_sigma + noise_relative z)^2
     noise_relative: float = 0.02
     gate_sigma: float = 3.0
-    unknown_variance: float = 0.25   # m^2 (sigma 0.5 m): hold an estimate through NaNs for 0.5 s
+    unknown_variance: float = 0.1    # m^2: hold an estimate through invalid readings for 1 s
     far_confirmations: int = 3
 
     def __post_init__(self) -> None:
@@ -254,6 +261,15 @@ class RangeFilter:
     - NaN: predict only; output the estimate while its variance is within unknown_variance,
       else (or with no estimate) NaN.
     - Finite: predict and update, with the same near/far gate as the depth columns.
+
+    q = 0.1 m^2/s, not the columns' 0.5: the rangers span only 0.1-1.5 m, and at 5 Hz q = 0.5
+    makes the 3-sigma gate about 0.95 m wide, so a far spike passes. With 2% far spikes
+    injected into the simulator's IR (1,500 steps in each of four maps, 5 Hz), the share of
+    steps with the true range under 0.5 m whose fused override is lost is 2.6% raw, 0.97% at
+    q = 0.5, 0.52% at q = 0.1 (0.47% without spikes); the price is a stale "close" held for up
+    to two steps after an obstacle leaves (2.1% of steps with the truth beyond 0.8 m, 0.5% at
+    q = 0.5; 0.4% for every q at 20 Hz). Honest change is 0.25-0.5 m/s (driving, turning
+    past a wall), sqrt(q) = 0.32 m/sqrt(s).
     """
 
     def __init__(self, config: RangeFilterConfig = RangeFilterConfig()) -> None:
@@ -268,6 +284,7 @@ class RangeFilter:
         kf = KalmanFilter(dim_x=1, dim_z=1)
         kf.F = np.eye(1)
         kf.H = np.eye(1)
+        kf.inv = np.reciprocal  # the 1 x 1 innovation covariance: filterpy's documented hook
         return kf
 
     def reset(self) -> None:
@@ -290,7 +307,8 @@ class RangeFilter:
 
     def _step(self, i: int, z: float, dt: float) -> float:
         c, kf = self.config, self._filters[i]
-        kf.predict(Q=c.process_noise * dt)
+        kf.Q[0, 0] = c.process_noise * dt  # in place: filterpy would build eye(1) * Q per call
+        kf.predict()
         if math.isnan(z):
             known = self._has_estimate[i] and kf.P[0, 0] <= c.unknown_variance
             return float(kf.x[0, 0]) if known else math.nan
@@ -316,7 +334,8 @@ class RangeFilter:
                 self._initialise(i, z)
                 return z
             return float(kf.x[0, 0])
-        kf.update(z, R=r)
+        kf.R[0, 0] = r
+        kf.update(z)
         self._far_count[i] = 0
         return float(kf.x[0, 0])
 

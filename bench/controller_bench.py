@@ -1,0 +1,132 @@
+"""Controller figures (DESIGN §8): the full step from 80 x 60 and 640 x 480 frames, and
+batch-1 inference against the bare numpy floor and torch eager."""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from bench.report import Result, result, timings
+from controller.config import ControllerConfig
+from controller.core import Controller
+from controller.model import build_metadata, build_q_network, save_model
+from controller.policy import QPolicy
+from controller.readings import BatteryReading, DepthReading, RangeReading, Readings
+
+PAPER_LAYERS = (512, 256)
+
+
+def paper_weights(width: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    sizes = (width, *PAPER_LAYERS, 3)
+    return [(rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32), np.zeros(o, np.float32))
+            for i, o in zip(sizes[:-1], sizes[1:])]
+
+
+def _model(directory: Path, config: ControllerConfig) -> tuple[Path, list]:
+    contract = config.expected_contract()
+    weights = paper_weights(contract.width)
+    metadata = build_metadata(weights, contract, training_config=json.dumps({"bench": True}),
+                              action_velocities=config.action_velocities(), rng=np.random.default_rng(0))
+    path = directory / "bench.onnx"
+    save_model(build_q_network(weights, metadata), path)
+    return path, weights
+
+
+def _numpy_forward(weights):
+    (w1, b1), (w2, b2), (w3, b3) = [(np.ascontiguousarray(w.T), b) for w, b in weights]
+
+    def forward(x: np.ndarray) -> np.ndarray:
+        return np.maximum(np.maximum(x @ w1 + b1, 0) @ w2 + b2, 0) @ w3 + b3
+    return forward
+
+
+def _torch_forward(weights):
+    import torch
+
+    torch.set_num_threads(1)
+    layers = []
+    for k, (w, b) in enumerate(weights):
+        linear = torch.nn.Linear(w.shape[1], w.shape[0])
+        with torch.no_grad():
+            linear.weight.copy_(torch.from_numpy(w))
+            linear.bias.copy_(torch.from_numpy(b))
+        layers += [linear] + ([torch.nn.ReLU()] if k < len(weights) - 1 else [])
+    net = torch.nn.Sequential(*layers).eval()
+
+    def forward(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return net(torch.from_numpy(x)).numpy()
+    return forward
+
+
+def _step_timings(controller: Controller, frame: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Each step gets a fresh, noisy frame with a new stamp: the full pipeline runs."""
+    period = controller.config.control_period_s
+    frames = [np.clip(frame + rng.normal(0, 0.02, frame.shape).astype(np.float32), 0.6, 4.5) for _ in range(8)]
+    ir = np.array([np.inf, 1.2, np.inf], dtype=np.float32)
+    clock = {"t": 0.0, "k": 0}
+
+    def one() -> None:
+        t = clock["t"] = clock["t"] + period
+        k = clock["k"] = clock["k"] + 1
+        controller.step(Readings(DepthReading(frames[k % 8], t), RangeReading(ir, t),
+                                 BatteryReading(0.9, False, -1.0, t)), t)
+    return timings(one, n, warmup=20)
+
+
+def _filterpy_step(frame_band: np.ndarray):
+    """The naive baseline: one filterpy KalmanFilter per column, in a Python loop."""
+    from filterpy.kalman import KalmanFilter
+
+    filters = []
+    for _ in range(80):
+        kf = KalmanFilter(dim_x=1, dim_z=1)
+        kf.F[:] = 1.0
+        kf.H[:] = 1.0
+        filters.append(kf)
+
+    def one() -> None:
+        for kf, z in zip(filters, frame_band):
+            kf.predict()
+            kf.update(z)
+    return one
+
+
+def run(quick: bool = False) -> list[Result]:
+    n = 500 if quick else 5000
+    config = ControllerConfig()
+    rng = np.random.default_rng(0)
+    with tempfile.TemporaryDirectory() as tmp:
+        path, weights = _model(Path(tmp), config)
+        policy = QPolicy.load(path, config.expected_contract())
+        small = np.full((60, 80), 3.0, np.float32)
+        large = np.full((480, 640), 3.0, np.float32)
+        step80 = _step_timings(Controller(config, policy, np.random.default_rng(0), 0.0), small, n, rng)
+        step640 = _step_timings(Controller(config, policy, np.random.default_rng(0), 0.0), large, n // 5, rng)
+        x = rng.uniform(0, 1, (1, config.expected_contract().width)).astype(np.float32)
+        ours = timings(lambda: policy.q_values(x), n, warmup=50)
+        numpy_forward = _numpy_forward(weights)
+        floor = timings(lambda: numpy_forward(x), n, warmup=50)
+        forward = _torch_forward(weights)
+        torch_eager = timings(lambda: forward(x), n, warmup=50)
+        filt = timings(_filterpy_step(np.full(80, 3.0)), max(n // 10, 50))
+    us = 1e6
+    p99 = lambda a: float(np.percentile(a, 99))  # noqa: E731
+    return [
+        result("controller.step 80x60 p99", p99(step80) * us, "us", "filterpy 80-column loop (filter only)",
+               float(np.median(filt)) * us, "<= 300"),
+        result("controller.step 80x60 p50", float(np.median(step80)) * us, "us", "filterpy 80-column loop",
+               float(np.median(filt)) * us),
+        result("controller.step 640x480 p99", p99(step640) * us, "us", "filterpy 80-column loop",
+               float(np.median(filt)) * us, "<= 1000"),
+        result("inference batch1 p50 (ORT)", float(np.median(ours)) * us, "us", "bare numpy matmul floor",
+               float(np.median(floor)) * us),
+        result("inference vs floor (ratio)", float(np.median(ours)) / float(np.median(floor)), "x",
+               "budget: within 1.5x of the floor", 1.0, "<= 1.5"),
+        result("inference vs torch eager (ratio)", float(np.median(ours)) / float(np.median(torch_eager)), "x",
+               f"torch eager p50 {np.median(torch_eager) * us:.0f} us", 1.0, "<= 1.0"),
+    ]

@@ -1,0 +1,93 @@
+"""The controller's configuration: the ROS parameters of DESIGN §3 and the pieces they set.
+
+One frozen dataclass, validated at construction; the node maps its parameters onto it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from controller.errors import UserInputError
+from controller.kalman import ColumnFilterConfig, RangeFilterConfig
+from controller.model import ExpectedContract
+from controller.modes import ModeConfig
+from controller.perception import PerceptionConfig
+from controller.shield import ShieldConfig
+from controller.stack import MEMORY_SIZES
+
+
+class ControllerConfigError(UserInputError):
+    pass
+
+
+def _positive(owner: object, *names: str) -> None:
+    for name in names:
+        value = getattr(owner, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ControllerConfigError(f"{name} = {value!r}: expected a finite number > 0")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    memory_frames: int = 5
+    control_rate_hz: float = 5.0
+    learning: bool = False
+    epsilon: float | None = None          # None: the paper's schedule while learning, 0 when deployed
+    safety_stop_distance: float = 0.35
+    linear_speed: float = 0.25
+    angular_speed: float = 0.8
+    sensor_timeout_s: float = 0.5
+    battery_timeout_s: float = 5.0
+    battery_low: float = 0.2
+    battery_resume: float = 0.8
+    future_tolerance_s: float = 0.05      # a stamp this far ahead of `now` is a clock fault, not data
+    backoff_s: float = 1.0                # after a bumper contact: reverse this long
+    backoff_speed: float = 0.1
+    dock_speed: float = 0.08              # final approach to the dock
+    dock_turn_gain: float = 1.5
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    column_filter: ColumnFilterConfig = field(default_factory=ColumnFilterConfig)
+    range_filter: RangeFilterConfig = field(default_factory=RangeFilterConfig)
+
+    def __post_init__(self) -> None:
+        if self.memory_frames not in MEMORY_SIZES or isinstance(self.memory_frames, bool):
+            raise ControllerConfigError(f"memory_frames = {self.memory_frames!r}: expected one of {MEMORY_SIZES}")
+        _positive(self, "control_rate_hz", "safety_stop_distance", "linear_speed", "angular_speed",
+                  "sensor_timeout_s", "battery_timeout_s", "future_tolerance_s", "backoff_s",
+                  "backoff_speed", "dock_speed", "dock_turn_gain")
+        if self.control_rate_hz > 100:
+            raise ControllerConfigError(f"control_rate_hz = {self.control_rate_hz!r}: expected at most 100 Hz")
+        if self.epsilon is not None and not (isinstance(self.epsilon, (int, float)) and 0.0 <= self.epsilon <= 1.0):
+            raise ControllerConfigError(f"epsilon = {self.epsilon!r}: expected None or a probability in [0, 1]")
+        try:
+            self.mode_config()
+            self.shield_config()
+        except ValueError as err:
+            raise ControllerConfigError(str(err)) from None
+
+    @property
+    def control_period_s(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+    def mode_config(self) -> ModeConfig:
+        return ModeConfig(battery_low=self.battery_low, battery_resume=self.battery_resume,
+                          battery_timeout_s=self.battery_timeout_s)
+
+    def shield_config(self) -> ShieldConfig:
+        p = self.perception
+        (l0, l1), (c0, c1), (r0, r1) = p.ir_sections
+        return ShieldConfig(stop_distance=self.safety_stop_distance, ahead_columns=(c0, c1),
+                            left_columns=(l0, l1), right_columns=(r0, r1))
+
+    def expected_contract(self) -> ExpectedContract:
+        p = self.perception
+        return ExpectedContract(
+            memory_frames=self.memory_frames, columns=p.columns, band_rows=p.band_rows,
+            depth_range=(p.min_range, p.max_range), ir_sections=p.ir_sections, ir_threshold=p.ir_threshold,
+            control_period_s=self.control_period_s,
+        )
+
+    def action_velocities(self) -> tuple[tuple[float, float], ...]:
+        """(linear, angular) for 0 left, 1 right, 2 forward; REP 103 (positive angular = left)."""
+        return ((0.0, self.angular_speed), (0.0, -self.angular_speed), (self.linear_speed, 0.0))

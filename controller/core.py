@@ -1,0 +1,242 @@
+"""`Controller.step(readings, now) -> Command`: the whole on-robot decision, pure of I/O.
+
+Fusion, filtering, the memory stack, inference, the shield and the mission modes in
+one call, with time and randomness passed in, so a unit test, the gymnasium env, the
+HIL node and the robot run it the same way (DESIGN §2). No threads, no clocks, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controller.config import ControllerConfig, ControllerConfigError
+from controller.kalman import ColumnFilter, RangeFilter
+from controller.modes import Event, Mode, ModeInputs, Transition, initial_mode_state, step_mode
+from controller.perception import Perception, band_minimum, fuse
+from controller.policy import DEPLOY_EPSILON, EpsilonSchedule, QPolicy, epsilon_greedy
+from controller.readings import (Readings, Track, battery_problem, depth_problem, dock_problem,
+                                 range_problem)
+from controller.reward import FORWARD
+from controller.shield import shield
+from controller.stack import StateStack
+
+ACTION_NAMES = ("left", "right", "forward")
+
+
+@dataclass(frozen=True)
+class Command:
+    linear: float                 # m/s, always finite
+    angular: float                # rad/s, REP 103, always finite
+    mode: Mode
+    action: int | None            # the discrete action driven, None when not the policy's
+    reason: str                   # why this command ("policy", "shield: obstacle ahead", "depth stale", ...)
+    vetoed: bool = False
+    q_values: np.ndarray | None = None
+    transition: Transition | None = None
+    events: tuple[Event, ...] = ()
+    collision: bool = False       # a bumper contact began this step
+
+    @property
+    def is_stop(self) -> bool:
+        return self.linear == 0.0 and self.angular == 0.0
+
+
+class Controller:
+    def __init__(self, config: ControllerConfig, policy: QPolicy, rng: np.random.Generator, now: float) -> None:
+        check_policy_matches(config, policy)
+        self.config = config
+        self.policy = policy
+        self.rng = rng
+        self.columns = ColumnFilter(config.column_filter)
+        self.ranges = RangeFilter(config.range_filter)
+        self.stack = StateStack(config.memory_frames, config.perception.columns)
+        self.epsilon_schedule = EpsilonSchedule()
+        self.learning = config.learning
+        self.steps = 0                # policy decisions taken (the ε schedule's clock)
+        self.vetoes = 0
+        self.collisions = 0
+        self.mode_state = initial_mode_state(now)
+        self._shield = config.shield_config()
+        self._modes = config.mode_config()
+        self._velocities = config.action_velocities()
+        self._scale = np.float32(policy.metadata.observation_scale)
+        self._tracks = {name: Track(name) for name in ("depth", "ir", "battery", "dock", "bumper")}
+        self._band: np.ndarray | None = None
+        self._ir = np.full(3, np.nan, dtype=np.float32)
+        self._perception: Perception | None = None
+        self._backoff_until = -math.inf
+        self._pressed = False
+        self._fault: str | None = None
+        self._last: Command | None = None
+
+    # -- the step -------------------------------------------------------------------
+
+    def step(self, readings: Readings, now: float) -> Command:
+        cfg = self.config
+        self._accept(readings, now)
+        fault = self._sensor_fault(now)
+        q = None
+        if fault is None:
+            self._perception = self._perceive()
+            state = self.stack.push(self._perception.ranges)
+            q = self.policy.q_values(state * self._scale)
+            if not np.all(np.isfinite(q)):
+                fault = "non-finite Q-values"
+        inputs = ModeInputs(now=now, battery=self._battery(now), charging=self._charging(now),
+                            dock_visible=self._tracks["dock"].fresh(now, cfg.sensor_timeout_s), fault=fault)
+        self.mode_state, transition, events = step_mode(self.mode_state, inputs, self._modes)
+        for event in events:
+            if event is Event.PAUSE_LEARNING:
+                self.learning = False
+            elif event is Event.RESUME_LEARNING:
+                self.learning = self.config.learning
+        self._fault = fault
+        c = _finite(self._command(now, q, fault))
+        self._last = Command(c.linear, c.angular, self.mode_state.mode, c.action, c.reason, c.vetoed, q,
+                             transition, events, c.collision)
+        return self._last
+
+    def _command(self, now: float, q: np.ndarray | None, fault: str | None) -> Command:
+        mode = self.mode_state.mode
+        if mode is Mode.SAFE_STOP:
+            return _stop(mode, fault or "safe stop")
+        if mode in (Mode.LOW_BATTERY, Mode.CHARGING, Mode.HUMAN_ASSIST):
+            return _stop(mode, mode.value.lower())
+        if mode is Mode.UNDOCKING:
+            return Command(-self.config.backoff_speed, 0.0, mode, None, "undocking")
+        if mode is Mode.DOCKING:
+            return self._dock_command(mode)
+        collision = self._bumper_contact(now)
+        if now < self._backoff_until:
+            return Command(-self.config.backoff_speed, 0.0, mode, None, "bumper: backing off", collision=collision)
+        assert q is not None and self._perception is not None
+        epsilon = self._epsilon() if mode is Mode.EXPLORING else DEPLOY_EPSILON
+        chosen = epsilon_greedy(q, epsilon, self.rng)
+        self.steps += 1
+        ir_centre = float(self._ir[1])
+        decision = shield(chosen, self._perception.ranges, self._perception.unknown, ir_centre,
+                          not math.isnan(ir_centre), self._shield)
+        self.vetoes += int(decision.vetoed)
+        reason = f"shield: {decision.reason}" if decision.vetoed else "policy"
+        linear, angular = self._velocities[decision.action]
+        return Command(linear, angular, mode, decision.action, reason, vetoed=decision.vetoed)
+
+    # -- sensing ------------------------------------------------------------------
+
+    def _accept(self, readings: Readings, now: float) -> None:
+        cfg, tol = self.config, self.config.future_tolerance_s
+        p = cfg.perception
+        t = self._tracks
+        if readings.depth is not None:
+            previous = t["depth"].stamp
+            if t["depth"].offer(readings.depth, now, tol, depth_problem(readings.depth, p.columns, p.rows)):
+                self._filter_depth(band_minimum(readings.depth.image, p), t["depth"].stamp - previous)
+        if readings.ir is not None:
+            previous = t["ir"].stamp
+            if t["ir"].offer(readings.ir, now, tol, range_problem(readings.ir)):
+                dt = _dt(t["ir"].stamp - previous, cfg.control_period_s)
+                self._ir = self.ranges.update(np.asarray(readings.ir.ranges, dtype=np.float64), dt)
+        t["battery"].offer(readings.battery, now, tol,
+                           None if readings.battery is None else battery_problem(readings.battery))
+        t["dock"].offer(readings.dock, now, tol, None if readings.dock is None else dock_problem(readings.dock))
+        t["bumper"].offer(readings.bumper, now, tol, None)
+
+    def _filter_depth(self, band: np.ndarray, dt: float) -> None:
+        estimate = self.columns.update(band, _dt(dt, self.config.control_period_s))
+        self._band = np.where(estimate.unknown, np.float32(np.nan), estimate.ranges).astype(np.float32)
+
+    def _perceive(self) -> Perception:
+        assert self._band is not None
+        return fuse(self._band, self._ir, self.config.perception)
+
+    def _sensor_fault(self, now: float) -> str | None:
+        timeout = self.config.sensor_timeout_s
+        for name in ("depth", "ir"):
+            track = self._tracks[name]
+            if track.latest is None:
+                return f"waiting for {name}"
+            if not track.fresh(now, timeout):
+                return f"{name} stale ({track.age(now):.2f} s > {timeout} s)"
+        bumper = self._tracks["bumper"]
+        if bumper.latest is not None and not bumper.fresh(now, timeout):
+            return f"bumper stale ({bumper.age(now):.2f} s > {timeout} s)"
+        return None
+
+    def _battery(self, now: float) -> float | None:
+        track = self._tracks["battery"]
+        if not track.fresh(now, self.config.battery_timeout_s):
+            return None
+        return float(track.latest.percentage)
+
+    def _charging(self, now: float) -> bool:
+        track = self._tracks["battery"]
+        if not track.fresh(now, self.config.battery_timeout_s):
+            return False
+        b = track.latest
+        return bool(b.charging or (math.isfinite(b.current) and b.current > 0.0))
+
+    def _bumper_contact(self, now: float) -> bool:
+        """A new press starts a back-off; True on the step the contact began (a collision)."""
+        track = self._tracks["bumper"]
+        pressed = bool(track.latest.pressed) if track.fresh(now, self.config.sensor_timeout_s) else False
+        began = pressed and not self._pressed
+        self._pressed = pressed
+        if began:
+            self.collisions += 1
+            self._backoff_until = now + self.config.backoff_s
+        return began
+
+    def _dock_command(self, mode: Mode) -> Command:
+        """Face the dock and creep onto it; the charging contacts end DOCKING."""
+        dock = self._tracks["dock"].latest
+        if dock is None:
+            return _stop(mode, "docking: no dock pose")
+        bearing = math.atan2(dock.y, dock.x)
+        angular = max(-self.config.angular_speed, min(self.config.angular_speed, self.config.dock_turn_gain * bearing))
+        linear = self.config.dock_speed if abs(bearing) < math.radians(15) else 0.0
+        return Command(linear, angular, mode, None, "docking")
+
+    def _epsilon(self) -> float:
+        if self.config.epsilon is not None:
+            return self.config.epsilon
+        return self.epsilon_schedule.value(self.steps) if self.learning else DEPLOY_EPSILON
+
+    def diagnostics(self, now: float) -> dict[str, Any]:
+        """What the node publishes on `diagnostics`; built on demand, off the step's hot path."""
+        ages = {name: (None if t.latest is None else round(t.age(now), 4)) for name, t in self._tracks.items()}
+        refused = {name: t.refused for name, t in self._tracks.items() if t.refused}
+        reason = self._last.reason if self._last is not None else "not started"
+        return {"mode": self.mode_state.mode.value, "reason": reason, "fault": self._fault or "",
+                "sensor_ages": ages, "refused": refused, "learning": self.learning, "vetoes": self.vetoes,
+                "collisions": self.collisions, "model_id": self.policy.model_id, "provider": self.policy.provider,
+                "steps": self.steps}
+
+
+def check_policy_matches(config: ControllerConfig, policy: QPolicy) -> None:
+    """The action velocities the model was trained with must be the ones we drive."""
+    trained = tuple(tuple(float(v) for v in pair) for pair in policy.metadata.action_velocities)
+    ours = config.action_velocities()
+    if len(trained) != len(ours) or any(abs(a - b) > 1e-6 for p, q in zip(trained, ours) for a, b in zip(p, q)):
+        raise ControllerConfigError(
+            f"model {policy.model_id}: action_velocities: expected {ours} (linear_speed, angular_speed), "
+            f"found {trained} (model)"
+        )
+
+
+def _dt(dt: float, fallback: float) -> float:
+    return dt if math.isfinite(dt) and dt > 0.0 else fallback
+
+
+def _stop(mode: Mode, reason: str) -> Command:
+    return Command(0.0, 0.0, mode, None, reason)
+
+
+def _finite(command: Command) -> Command:
+    """Never send a non-finite velocity, whatever went wrong upstream."""
+    if math.isfinite(command.linear) and math.isfinite(command.angular):
+        return command
+    return _stop(command.mode, "non-finite command")

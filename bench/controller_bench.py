@@ -78,6 +78,21 @@ def _step_timings(controller: Controller, frame: np.ndarray, n: int, rng: np.ran
     return timings(one, n, warmup=20)
 
 
+def _jitter_floor(target_s: float, n: int) -> np.ndarray:
+    """A fixed numpy workload as long as the step's median: its tail is this machine's own
+    (preemption, cache neighbours), which no code change can remove."""
+    rng = np.random.default_rng(1)
+    w = rng.random((400, 512)).astype(np.float32)
+    x = rng.random((1, 400)).astype(np.float32)
+    one = timings(lambda: x @ w, 200)
+    reps = max(1, int(round(target_s / float(np.median(one)))))
+
+    def work() -> None:
+        for _ in range(reps):
+            x @ w
+    return timings(work, n)
+
+
 def _filterpy_step(frame_band: np.ndarray):
     """The naive baseline: one filterpy KalmanFilter per column, in a Python loop."""
     from filterpy.kalman import KalmanFilter
@@ -110,22 +125,23 @@ def run(quick: bool = False) -> list[Result]:
         x = rng.uniform(0, 1, (1, config.expected_contract().width)).astype(np.float32)
         ours = timings(lambda: policy.q_values(x), n, warmup=50)
         numpy_forward = _numpy_forward(weights)
-        floor = timings(lambda: numpy_forward(x), n, warmup=50)
+        bare = timings(lambda: numpy_forward(x), n, warmup=50)
         forward = _torch_forward(weights)
         torch_eager = timings(lambda: forward(x), n, warmup=50)
         filt = timings(_filterpy_step(np.full(80, 3.0)), max(n // 10, 50))
+        floor = _jitter_floor(float(np.median(step80)), n)
     us = 1e6
     p99 = lambda a: float(np.percentile(a, 99))  # noqa: E731
     return [
-        result("controller.step 80x60 p99", p99(step80) * us, "us", "filterpy 80-column loop (filter only)",
-               float(np.median(filt)) * us, "<= 300"),
+        result("controller.step 80x60 p99", p99(step80) * us, "us", "fixed work of equal p50: its p99",
+               p99(floor) * us, "<= 300"),
         result("controller.step 80x60 p50", float(np.median(step80)) * us, "us", "filterpy 80-column loop",
                float(np.median(filt)) * us),
         result("controller.step 640x480 p99", p99(step640) * us, "us", "filterpy 80-column loop",
                float(np.median(filt)) * us, "<= 1000"),
         result("inference batch1 p50 (ORT)", float(np.median(ours)) * us, "us", "bare numpy matmul floor",
-               float(np.median(floor)) * us),
-        result("inference vs floor (ratio)", float(np.median(ours)) / float(np.median(floor)), "x",
+               float(np.median(bare)) * us),
+        result("inference vs floor (ratio)", float(np.median(ours)) / float(np.median(bare)), "x",
                "budget: within 1.5x of the floor", 1.0, "<= 1.5"),
         result("inference vs torch eager (ratio)", float(np.median(ours)) / float(np.median(torch_eager)), "x",
                f"torch eager p50 {np.median(torch_eager) * us:.0f} us", 1.0, "<= 1.0"),

@@ -20,7 +20,6 @@ from controller.perception import Perception, band_minimum, fuse
 from controller.policy import DEPLOY_EPSILON, EpsilonSchedule, QPolicy, epsilon_greedy
 from controller.readings import (Readings, Track, battery_problem, depth_problem, dock_problem,
                                  range_problem)
-from controller.reward import FORWARD
 from controller.shield import shield
 from controller.stack import StateStack
 

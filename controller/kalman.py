@@ -4,8 +4,12 @@ Two filters, both 1-D random walks per channel (x_k = x_{k-1} + w, w ~ N(0, q dt
 
 - `ColumnFilter` smooths the 80 per-column band minima of the depth camera, vectorised in
   numpy (one update is a few dozen ufunc calls on 80-element arrays, no per-column loop).
-- `RangeFilter` smooths the three IR rangers with filterpy's `KalmanFilter`, one per sensor,
-  and keeps REP 117's -Inf / +Inf / NaN meanings.
+- `RangeFilter` smooths the three IR rangers, one scalar filter per sensor, and keeps REP
+  117's -Inf / +Inf / NaN meanings. It runs filterpy's `KalmanFilter` equations (H = 1,
+  Joseph-form covariance) on Python floats, and the tests hold it to filterpy to 1e-9:
+  three filterpy objects cost about 35 us a step (a tenth of the step budget, DESIGN §8) for
+  six 1 x 1 matrix products, and importing filterpy pulls in scipy, about 96 MB of the
+  controller's 250 MB memory budget.
 
 The filter is a safety component before it is a smoother, so its gate is asymmetric:
 
@@ -53,8 +57,6 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
-
 from controller.errors import UserInputError
 
 IR_SENSORS = 3  # left, centre, right (DESIGN §1)
@@ -251,7 +253,7 @@ class RangeFilterConfig:
 
 
 class RangeFilter:
-    """Three IR rangers (left, centre, right), each a filterpy KalmanFilter, REP 117 in and out.
+    """Three IR rangers (left, centre, right), each a scalar Kalman filter, REP 117 in and out.
 
     - -Inf (or a finite reading under min_range): output -Inf at once and re-initialise the
       filter at min_range, so "too close" is never smoothed and a later far reading is gated
@@ -274,23 +276,16 @@ class RangeFilter:
 
     def __init__(self, config: RangeFilterConfig = RangeFilterConfig()) -> None:
         self.config = config
-        self._filters = [self._new_filter() for _ in range(IR_SENSORS)]
+        self._x = [config.max_range] * IR_SENSORS
+        self._p = [1.0] * IR_SENSORS
         self._has_estimate = [False] * IR_SENSORS
         self._far_count = [0] * IR_SENSORS
         self.reset()
 
-    @staticmethod
-    def _new_filter() -> KalmanFilter:
-        kf = KalmanFilter(dim_x=1, dim_z=1)
-        kf.F = np.eye(1)
-        kf.H = np.eye(1)
-        kf.inv = np.reciprocal  # the 1 x 1 innovation covariance: filterpy's documented hook
-        return kf
-
     def reset(self) -> None:
-        for i, kf in enumerate(self._filters):
-            kf.x = np.array([[self.config.max_range]])
-            kf.P = np.eye(1)
+        for i in range(IR_SENSORS):
+            self._x[i] = self.config.max_range
+            self._p[i] = 1.0
             self._has_estimate[i] = False
             self._far_count[i] = 0
 
@@ -299,19 +294,18 @@ class RangeFilter:
         return (c.noise_sigma + c.noise_relative * z) ** 2
 
     def _initialise(self, i: int, z: float) -> None:
-        kf = self._filters[i]
-        kf.x = np.array([[z]])
-        kf.P = np.array([[self._noise(z)]])
+        self._x[i] = z
+        self._p[i] = self._noise(z)
         self._has_estimate[i] = True
         self._far_count[i] = 0
 
     def _step(self, i: int, z: float, dt: float) -> float:
-        c, kf = self.config, self._filters[i]
-        kf.Q[0, 0] = c.process_noise * dt  # in place: filterpy would build eye(1) * Q per call
-        kf.predict()
+        c = self.config
+        self._p[i] += c.process_noise * dt          # predict: x_k = x_{k-1} + w, w ~ N(0, q dt)
+        x, p = self._x[i], self._p[i]
         if math.isnan(z):
-            known = self._has_estimate[i] and kf.P[0, 0] <= c.unknown_variance
-            return float(kf.x[0, 0]) if known else math.nan
+            known = self._has_estimate[i] and p <= c.unknown_variance
+            return x if known else math.nan
         if z < c.min_range:  # includes -Inf
             self._initialise(i, c.min_range)
             return -math.inf
@@ -319,12 +313,12 @@ class RangeFilter:
             self._has_estimate[i] = False
             self._far_count[i] = 0
             return math.inf
-        if not self._has_estimate[i] or kf.P[0, 0] > c.unknown_variance:
+        if not self._has_estimate[i] or p > c.unknown_variance:
             self._initialise(i, z)
             return z
         r = self._noise(z)
-        y = z - kf.x[0, 0]
-        outside = y * y > c.gate_sigma * c.gate_sigma * (kf.P[0, 0] + r)
+        y = z - x
+        outside = y * y > c.gate_sigma * c.gate_sigma * (p + r)
         if outside and y < 0.0:
             self._initialise(i, z)
             return z
@@ -333,11 +327,12 @@ class RangeFilter:
             if self._far_count[i] >= c.far_confirmations:
                 self._initialise(i, z)
                 return z
-            return float(kf.x[0, 0])
-        kf.R[0, 0] = r
-        kf.update(z)
+            return x
+        gain = p / (p + r)                           # update, as filterpy's KalmanFilter with H = 1
+        self._x[i] = x + gain * y
+        self._p[i] = (1.0 - gain) ** 2 * p + gain * gain * r   # Joseph form, as filterpy
         self._far_count[i] = 0
-        return float(kf.x[0, 0])
+        return self._x[i]
 
     def update(self, ranges: np.ndarray, dt: float) -> np.ndarray:
         """(3,) REP 117 readings in, (3,) float32 REP 117 values out."""
@@ -349,8 +344,8 @@ class RangeFilter:
 
     def get_state(self) -> dict[str, np.ndarray]:
         return {
-            "x": np.array([kf.x[0, 0] for kf in self._filters]),
-            "P": np.array([kf.P[0, 0] for kf in self._filters]),
+            "x": np.array(self._x, dtype=np.float64),
+            "P": np.array(self._p, dtype=np.float64),
             "seen": np.array(self._has_estimate, dtype=bool),
             "far_count": np.array(self._far_count, dtype=np.int64),
         }
@@ -363,8 +358,8 @@ class RangeFilter:
         far_count = _state_array(state, "far_count", shape, np.int64)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p)) and np.all(p > 0)):
             raise ValueError("state: x must be finite and P finite and > 0")
-        for i, kf in enumerate(self._filters):
-            kf.x = np.array([[x[i]]])
-            kf.P = np.array([[p[i]]])
+        for i in range(IR_SENSORS):
+            self._x[i] = float(x[i])
+            self._p[i] = float(p[i])
             self._has_estimate[i] = bool(seen[i])
             self._far_count[i] = int(far_count[i])

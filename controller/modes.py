@@ -166,11 +166,12 @@ def step_mode(state: ModeState, inputs: ModeInputs, cfg: ModeConfig
               ) -> tuple[ModeState, Transition | None, tuple[Event, ...]]:
     """One control period of the mission: at most one transition."""
     now = inputs.now
-    state = replace(
-        state,
-        last_dock_seen=now if inputs.dock_visible else state.last_dock_seen,
-        last_charging=now if inputs.charging else state.last_charging,
-    )
+    if inputs.dock_visible or inputs.charging:  # (replace() is slow: only when something changed)
+        state = replace(
+            state,
+            last_dock_seen=now if inputs.dock_visible else state.last_dock_seen,
+            last_charging=now if inputs.charging else state.last_charging,
+        )
     if state.mode is M.SAFE_STOP:
         if inputs.fault is None:
             return _go(state, state.resume_mode, now, T.FAULT_CLEARED.value)

@@ -6,6 +6,7 @@ HIL node and the on-robot controller all call these functions.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,8 +37,9 @@ def valid_depth(depth: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
 
 
 def block_edges(size: int, blocks: int) -> np.ndarray:
-    """Start index of each of `blocks` near-equal blocks over `size` pixels (any size >= blocks)."""
-    return (np.arange(blocks) * size) // blocks
+    """Start index of each of `blocks` near-equal blocks over `size` pixels (any size >= blocks):
+    pixel j is in block floor(j * blocks / size), so block b starts at ceil(b * size / blocks)."""
+    return -((np.arange(blocks) * -size) // blocks)
 
 
 def band_minimum(depth: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
@@ -57,19 +59,22 @@ def band_minimum(depth: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
     if depth.dtype.kind not in "fu":
         raise ValueError(f"depth image of dtype {depth.dtype}: expected float metres or uint16 millimetres")
     r0, r1 = cfg.band_rows
-    row_edges = block_edges(height, cfg.rows)
-    top = row_edges[r0]
-    bottom = row_edges[r1] if r1 < cfg.rows else height
-    band = depth[top:bottom]
+    band = depth[-((r0 * -height) // cfg.rows):-((r1 * -height) // cfg.rows)]  # block_edges() of those rows
     if band.dtype.kind == "u":  # 16UC1 millimetres (REP 118: 0 = no return)
         band = band.astype(np.float32) * np.float32(0.001)
-    masked = np.where(valid_depth(band, cfg), band, np.float32(np.inf)).astype(np.float32, copy=False)
-    rows_min = masked.min(axis=0)
-    if width % cfg.columns == 0:
+    # NaN fails both comparisons and +-Inf one of them, so this one mask is valid_depth().
+    keep = band >= cfg.min_range
+    keep &= band <= cfg.max_range
+    rows_min = np.where(keep, band, np.float32(np.inf)).min(axis=0)
+    if width == cfg.columns:
+        per_column = rows_min
+    elif width % cfg.columns == 0:
         per_column = rows_min.reshape(cfg.columns, width // cfg.columns).min(axis=1)
     else:
         per_column = np.minimum.reduceat(rows_min, block_edges(width, cfg.columns))
-    return np.where(np.isfinite(per_column), per_column, np.float32(np.nan)).astype(np.float32)
+    per_column = per_column.astype(np.float32, copy=False)
+    per_column[per_column == np.inf] = np.nan
+    return per_column
 
 
 def fuse(band: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig) -> Perception:
@@ -78,11 +83,12 @@ def fuse(band: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig) -> Perception:
     REP 117: -Inf is closer than the sensor's minimum (taken as 0 m), +Inf is nothing
     in range, NaN is no reading (no override).
     """
-    ranges = np.where(np.isnan(band), cfg.max_range, band).astype(np.float32)
     unknown = np.isnan(band)
-    for (c0, c1), reading in zip(cfg.ir_sections, np.asarray(ir, dtype=np.float64)):
-        value = 0.0 if reading == -np.inf else reading
-        if np.isfinite(value) and value < cfg.ir_threshold:
+    ranges = band.astype(np.float32, copy=True)
+    ranges[unknown] = cfg.max_range
+    for (c0, c1), reading in zip(cfg.ir_sections, np.asarray(ir, dtype=np.float64).tolist()):
+        value = 0.0 if reading == -math.inf else reading
+        if value < cfg.ir_threshold:  # False for NaN and +Inf
             ranges[c0:c1] = max(value, 0.0)
             unknown[c0:c1] = False
     return Perception(ranges=ranges, unknown=unknown)

@@ -114,9 +114,9 @@ def range_problem(reading: RangeReading) -> str | None:
     ranges = np.asarray(reading.ranges)
     if ranges.shape != (3,) or ranges.dtype.kind != "f":
         return f"expected 3 float ranges, found shape {ranges.shape} dtype {ranges.dtype}"
-    finite = ranges[np.isfinite(ranges)]
-    if np.any(finite < 0):
-        return f"negative range {finite.min():.3f} m"
+    negative = [r for r in ranges.tolist() if r < 0.0 and r != -math.inf]  # -Inf is REP 117's "too close"
+    if negative:
+        return f"negative range {min(negative):.3f} m"
     return None
 
 

@@ -115,7 +115,7 @@ def test_terminate_on_collision_and_truncation():
     env = ExplorationEnv(EnvConfig(families=("rooms",), terminate_on_collision=True, max_episode_steps=400))
     try:
         env.reset(seed=1)
-        for k in range(400):
+        for _ in range(400):
             _, r, term, trunc, info = env.step(2)  # always forward: it must hit something
             if term:
                 assert info["in_contact"] and r == env.config.reward.collision_penalty

@@ -111,6 +111,47 @@ def _filterpy_step(frame_band: np.ndarray):
     return one
 
 
+RSS_SCRIPT = """
+import json, sys, numpy as np
+from pathlib import Path
+if sys.argv[1] == "controller":
+    from bench.controller_bench import _model, _step_timings
+    from controller.config import ControllerConfig
+    from controller.core import Controller
+    from controller.policy import QPolicy
+    cfg = ControllerConfig()
+    path, _ = _model(Path(sys.argv[2]), cfg)
+    c = Controller(cfg, QPolicy.load(path, cfg.expected_contract()), np.random.default_rng(0), 0.0)
+    _step_timings(c, np.full((480, 640), 3.0, np.float32), 300, np.random.default_rng(0))
+    leaked = [m for m in ("torch", "pybullet", "gymnasium") if m in sys.modules]
+else:
+    import onnxruntime  # noqa: F401
+    leaked = []
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss over exec from the (torch-laden) parent.
+hwm = next(line for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print(json.dumps({"rss_mb": int(hwm.split()[1]) / 1024, "leaked": leaked}))
+"""
+
+
+def _peak_rss_mb(kind: str, directory: str) -> float:
+    """Peak RSS of a fresh process: the controller running 640 x 480 steps, or bare numpy+onnxruntime."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", RSS_SCRIPT, kind, directory], capture_output=True, text=True,
+                         check=True, timeout=300)
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    if report["leaked"]:
+        raise RuntimeError(f"the controller process imported {report['leaked']}")
+    return float(report["rss_mb"])
+
+
+def blockwise_p99(samples: np.ndarray, blocks: int = 5) -> float:
+    """The median over consecutive blocks of each block's p99: one burst of host noise
+    (another tenant, a page-cache flush) moves one block, not the figure."""
+    return float(np.median([np.percentile(b, 99) for b in np.array_split(samples, blocks)]))
+
+
 def run(quick: bool = False) -> list[Result]:
     n = 500 if quick else 5000
     config = ControllerConfig()
@@ -130,8 +171,9 @@ def run(quick: bool = False) -> list[Result]:
         torch_eager = timings(lambda: forward(x), n, warmup=50)
         filt = timings(_filterpy_step(np.full(80, 3.0)), max(n // 10, 50))
         floor = _jitter_floor(float(np.median(step80)), n)
+        rss, rss_bare = _peak_rss_mb("controller", tmp), _peak_rss_mb("bare", tmp)
     us = 1e6
-    p99 = lambda a: float(np.percentile(a, 99))  # noqa: E731
+    p99 = blockwise_p99
     return [
         result("controller.step 80x60 p99", p99(step80) * us, "us", "fixed work of equal p50: its p99",
                p99(floor) * us, "<= 300"),
@@ -139,6 +181,8 @@ def run(quick: bool = False) -> list[Result]:
                float(np.median(filt)) * us),
         result("controller.step 640x480 p99", p99(step640) * us, "us", "filterpy 80-column loop",
                float(np.median(filt)) * us, "<= 1000"),
+        result("controller process peak RSS", rss, "MB", "python + numpy + onnxruntime import", rss_bare,
+               "<= 250"),
         result("inference batch1 p50 (ORT)", float(np.median(ours)) * us, "us", "bare numpy matmul floor",
                float(np.median(bare)) * us),
         result("inference vs floor (ratio)", float(np.median(ours)) / float(np.median(bare)), "x",

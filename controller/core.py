@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 
 from controller.config import ControllerConfig, ControllerConfigError
-from controller.kalman import ColumnFilter, RangeFilter
+from controller.kalman import ColumnEstimate, ColumnFilter, RangeFilter
 from controller.modes import Event, Mode, ModeInputs, Transition, initial_mode_state, step_mode
-from controller.perception import Perception, band_minimum, fuse
+from controller.perception import Perception, band_minimum, override_with_ir
 from controller.policy import DEPLOY_EPSILON, EpsilonSchedule, QPolicy, epsilon_greedy
 from controller.readings import (Readings, Track, battery_problem, depth_problem, dock_problem,
                                  range_problem)
@@ -64,7 +64,7 @@ class Controller:
         self._velocities = config.action_velocities()
         self._scale = np.float32(policy.metadata.observation_scale)
         self._tracks = {name: Track(name) for name in ("depth", "ir", "battery", "dock", "bumper")}
-        self._band: np.ndarray | None = None
+        self._columns: ColumnEstimate | None = None
         self._ir = np.full(3, np.nan, dtype=np.float32)
         self._perception: Perception | None = None
         self._backoff_until = -math.inf
@@ -145,12 +145,13 @@ class Controller:
         t["bumper"].offer(readings.bumper, now, tol, None)
 
     def _filter_depth(self, band: np.ndarray, dt: float) -> None:
-        estimate = self.columns.update(band, _dt(dt, self.config.control_period_s))
-        self._band = np.where(estimate.unknown, np.float32(np.nan), estimate.ranges).astype(np.float32)
+        self._columns = self.columns.update(band, _dt(dt, self.config.control_period_s))
 
     def _perceive(self) -> Perception:
-        assert self._band is not None
-        return fuse(self._band, self._ir, self.config.perception)
+        """Filtered columns (unknown ones at max_range) with the filtered IR override."""
+        assert self._columns is not None
+        return override_with_ir(self._columns.ranges.copy(), self._columns.unknown.copy(), self._ir,
+                                self.config.perception)
 
     def _sensor_fault(self, now: float) -> str | None:
         timeout = self.config.sensor_timeout_s

@@ -78,14 +78,19 @@ def band_minimum(depth: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
 
 
 def fuse(band: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig) -> Perception:
-    """The paper's fusion: an IR reading under the threshold overrides its columns.
-
-    REP 117: -Inf is closer than the sensor's minimum (taken as 0 m), +Inf is nothing
-    in range, NaN is no reading (no override).
-    """
+    """The paper's fusion on a band minimum (NaN = no return): see `override_with_ir`."""
     unknown = np.isnan(band)
     ranges = band.astype(np.float32, copy=True)
     ranges[unknown] = cfg.max_range
+    return override_with_ir(ranges, unknown, ir, cfg)
+
+
+def override_with_ir(ranges: np.ndarray, unknown: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig) -> Perception:
+    """An IR reading under the threshold replaces its columns (modifies `ranges` and `unknown`).
+
+    `ranges` holds max_range where `unknown`. REP 117: -Inf is closer than the sensor's
+    minimum (taken as 0 m), +Inf is nothing in range, NaN is no reading (no override).
+    """
     for (c0, c1), reading in zip(cfg.ir_sections, np.asarray(ir, dtype=np.float64).tolist()):
         value = 0.0 if reading == -math.inf else reading
         if value < cfg.ir_threshold:  # False for NaN and +Inf

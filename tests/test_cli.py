@@ -30,9 +30,9 @@ def test_unknown_command_is_a_usage_error():
     assert out.returncode == 2 and "invalid choice" in out.stderr
 
 
-def test_importing_the_cli_and_controller_loads_no_torch_pybullet_or_gymnasium():
-    code = ("import sys, controller, controller.perception, controller.reward, controller.reactive, mmqn_cli.main; "
-            "print(sorted(m for m in ('torch', 'pybullet', 'gymnasium') if m in sys.modules))")
+def test_importing_the_cli_and_controller_loads_no_torch_pybullet_gymnasium_scipy_or_rclpy():
+    code = ("import sys, controller, controller.core, controller.config, controller.reactive, mmqn_cli.main; "
+            "print(sorted(m for m in ('torch', 'pybullet', 'gymnasium', 'scipy', 'rclpy') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"

@@ -79,17 +79,27 @@ def _step_timings(controller: Controller, frame: np.ndarray, n: int, rng: np.ran
 
 
 def _jitter_floor(target_s: float, n: int) -> np.ndarray:
-    """A fixed numpy workload as long as the step's median: its tail is this machine's own
-    (preemption, cache neighbours), which no code change can remove."""
+    """A fixed workload of the step's character (small numpy ops and Python, plus one
+    400-512 matrix product) as long as the step's median: its tail is this machine's own
+    (preemption, a busy sibling core, cache neighbours), which no change to our code removes."""
     rng = np.random.default_rng(1)
     w = rng.random((400, 512)).astype(np.float32)
     x = rng.random((1, 400)).astype(np.float32)
-    one = timings(lambda: x @ w, 200)
+    a, b, c = rng.random(80), rng.random(80), np.empty(80)
+
+    def unit() -> None:
+        x @ w
+        for _ in range(20):
+            np.add(a, b, out=c)
+            np.multiply(c, b, out=c)
+            mask = c > a
+            np.copyto(c, a, where=mask)
+    one = timings(unit, 200)
     reps = max(1, int(round(target_s / float(np.median(one)))))
 
     def work() -> None:
         for _ in range(reps):
-            x @ w
+            unit()
     return timings(work, n)
 
 
@@ -175,7 +185,7 @@ def run(quick: bool = False) -> list[Result]:
     us = 1e6
     p99 = blockwise_p99
     return [
-        result("controller.step 80x60 p99", p99(step80) * us, "us", "fixed work of equal p50: its p99",
+        result("controller.step 80x60 p99", p99(step80) * us, "us", "fixed numpy work, same p50: its p99",
                p99(floor) * us, "<= 300"),
         result("controller.step 80x60 p50", float(np.median(step80)) * us, "us", "filterpy 80-column loop",
                float(np.median(filt)) * us),

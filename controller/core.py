@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 
 from controller.config import ControllerConfig, ControllerConfigError
-from controller.kalman import ColumnEstimate, ColumnFilter, RangeFilter
 from controller.modes import Event, Mode, ModeInputs, Transition, initial_mode_state, step_mode
-from controller.perception import Perception, band_minimum, override_with_ir
+from controller.perceiver import Perceiver
+from controller.perception import Perception
 from controller.policy import DEPLOY_EPSILON, EpsilonSchedule, QPolicy, epsilon_greedy
 from controller.readings import (Readings, Track, battery_problem, depth_problem, dock_problem,
                                  range_problem)
@@ -50,8 +50,8 @@ class Controller:
         self.config = config
         self.policy = policy
         self.rng = rng
-        self.columns = ColumnFilter(config.column_filter)
-        self.ranges = RangeFilter(config.range_filter)
+        self.perceiver = Perceiver(config.perception, config.column_filter, config.range_filter,
+                                   config.control_period_s)
         self.stack = StateStack(config.memory_frames, config.perception.columns)
         self.epsilon_schedule = EpsilonSchedule()
         self.learning = config.learning
@@ -64,8 +64,6 @@ class Controller:
         self._velocities = config.action_velocities()
         self._scale = np.float32(policy.metadata.observation_scale)
         self._tracks = {name: Track(name) for name in ("depth", "ir", "battery", "dock", "bumper")}
-        self._columns: ColumnEstimate | None = None
-        self._ir = np.full(3, np.nan, dtype=np.float32)
         self._perception: Perception | None = None
         self._backoff_until = -math.inf
         self._pressed = False
@@ -80,7 +78,7 @@ class Controller:
         fault = self._sensor_fault(now)
         q = None
         if fault is None:
-            self._perception = self._perceive()
+            self._perception = self.perceiver.perception()
             state = self.stack.push(self._perception.ranges)
             q = self.policy.q_values(state * self._scale)
             if not np.all(np.isfinite(q)):
@@ -116,7 +114,7 @@ class Controller:
         epsilon = self._epsilon() if mode is Mode.EXPLORING else DEPLOY_EPSILON
         chosen = epsilon_greedy(q, epsilon, self.rng)
         self.steps += 1
-        ir_centre = float(self._ir[1])
+        ir_centre = float(self.perceiver.ir[1])
         decision = shield(chosen, self._perception.ranges, self._perception.unknown, ir_centre,
                           not math.isnan(ir_centre), self._shield)
         self.vetoes += int(decision.vetoed)
@@ -131,27 +129,14 @@ class Controller:
         p = cfg.perception
         t = self._tracks
         if readings.depth is not None:
-            previous = t["depth"].stamp
             if t["depth"].offer(readings.depth, now, tol, depth_problem(readings.depth, p.columns, p.rows)):
-                self._filter_depth(band_minimum(readings.depth.image, p), t["depth"].stamp - previous)
-        if readings.ir is not None:
-            previous = t["ir"].stamp
-            if t["ir"].offer(readings.ir, now, tol, range_problem(readings.ir)):
-                dt = _dt(t["ir"].stamp - previous, cfg.control_period_s)
-                self._ir = self.ranges.update(np.asarray(readings.ir.ranges, dtype=np.float64), dt)
+                self.perceiver.update_depth(readings.depth.image, t["depth"].stamp)
+        if readings.ir is not None and t["ir"].offer(readings.ir, now, tol, range_problem(readings.ir)):
+            self.perceiver.update_ir(readings.ir.ranges, t["ir"].stamp)
         t["battery"].offer(readings.battery, now, tol,
                            None if readings.battery is None else battery_problem(readings.battery))
         t["dock"].offer(readings.dock, now, tol, None if readings.dock is None else dock_problem(readings.dock))
         t["bumper"].offer(readings.bumper, now, tol, None)
-
-    def _filter_depth(self, band: np.ndarray, dt: float) -> None:
-        self._columns = self.columns.update(band, _dt(dt, self.config.control_period_s))
-
-    def _perceive(self) -> Perception:
-        """Filtered columns (unknown ones at max_range) with the filtered IR override."""
-        assert self._columns is not None
-        return override_with_ir(self._columns.ranges.copy(), self._columns.unknown.copy(), self._ir,
-                                self.config.perception)
 
     def _sensor_fault(self, now: float) -> str | None:
         timeout = self.config.sensor_timeout_s
@@ -225,10 +210,6 @@ def check_policy_matches(config: ControllerConfig, policy: QPolicy) -> None:
             f"model {policy.model_id}: action_velocities: expected {ours} (linear_speed, angular_speed), "
             f"found {trained} (model)"
         )
-
-
-def _dt(dt: float, fallback: float) -> float:
-    return dt if math.isfinite(dt) and dt > 0.0 else fallback
 
 
 def _stop(mode: Mode, reason: str) -> Command:

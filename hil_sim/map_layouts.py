@@ -11,6 +11,9 @@ import math
 import numpy as np
 
 PASSAGE_M = 0.75       # narrowest gap any generator leaves (3 cells): robot diameter 0.35 m + margin
+# Corridors are building corridors, 1.25-1.5 m: in a 0.75 m one a Kobuki's side IR sensors read
+# 0.4 m all the way, and the paper's 0.5 m obstacle penalty would punish every step in it.
+CORRIDOR_M = 1.25
 
 Rect = tuple[int, int, int, int]   # r0, c0, r1, c1, end-exclusive
 
@@ -131,17 +134,17 @@ def _layout_maze(rng: np.random.Generator, rows: int, cols: int, res: float, wmi
 
 
 def layout_corridors(rng, rows, cols, res):
-    w = _ncells(PASSAGE_M, res)
+    w = _ncells(CORRIDOR_M, res)
     return _layout_maze(rng, rows, cols, res, w, w + 1, loops=True)
 
 
 def layout_dead_ends(rng, rows, cols, res):
-    w = _ncells(PASSAGE_M, res)
+    w = _ncells(CORRIDOR_M, res)
     return _layout_maze(rng, rows, cols, res, w, w, loops=False)
 
 
 def layout_cluttered(rng: np.random.Generator, rows: int, cols: int, res: float) -> tuple[np.ndarray, list[Rect]]:
-    occ, gap = _border(rows, cols), _ncells(PASSAGE_M, res)
+    occ, gap = _border(rows, cols), _ncells(CORRIDOR_M, res)
     lo, hi = _ncells(0.5, res), _ncells(1.5, res)
     target = int(round((rows - 2) * (cols - 2) * res * res * rng.uniform(0.12, 0.2)))
     taken = np.zeros_like(occ)

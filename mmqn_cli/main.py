@@ -13,6 +13,10 @@ from controller.errors import UserInputError
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("mmqn_cli.demo", "run one seeded episode in a held-out map with the reactive baseline, print figures, write a PNG"),
     "map": ("mmqn_cli.map", "generate a seeded map and write it as a PNG"),
+    "train": ("mmqn_cli.train", "train the Q-network with DQN in the pybullet world (resumable)"),
+    "eval": ("mmqn_cli.eval", "evaluate ONNX models against random and reactive baselines on held-out maps"),
+    "sweep": ("mmqn_cli.sweep", "memory sizes x seeds: train each and draw the paper's Figure 6"),
+    "export": ("mmqn_cli.export", "export a training run's Q-network to ONNX with its metadata and parity check"),
     "bench": ("mmqn_cli.bench", "run the benchmark suite, print a table, write bench/results/latest.json"),
 }
 

@@ -154,14 +154,17 @@ def test_rooms_has_several_rooms(maps, seed):
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_dead_ends_has_dead_ends(maps, seed):
+    from hil_sim.map_layouts import CORRIDOR_M
+
     occ = maps[(MapFamily.DEAD_ENDS, seed)].occupancy
+    k = round(CORRIDOR_M / 0.25)  # corridor width in cells
     caps = 0
-    for i in range(1, occ.shape[0] - 3):
-        for j in range(1, occ.shape[1] - 3):
-            if occ[i:i + 3, j:j + 3].any():
+    for i in range(1, occ.shape[0] - k):
+        for j in range(1, occ.shape[1] - k):
+            if occ[i:i + k, j:j + k].any():
                 continue
-            sides = (occ[i - 1, j:j + 3].all(), occ[i + 3, j:j + 3].all(),
-                     occ[i:i + 3, j - 1].all(), occ[i:i + 3, j + 3].all())
+            sides = (occ[i - 1, j:j + k].all(), occ[i + k, j:j + k].all(),
+                     occ[i:i + k, j - 1].all(), occ[i:i + k, j + k].all())
             caps += sum(sides) == 3
     assert caps >= 4
 

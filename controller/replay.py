@@ -1,0 +1,120 @@
+"""The paper's long-term memory: the latest transitions, stored compactly as frames.
+
+Each perception vector is stored once, not once per stacked state: a state of n frames
+is rebuilt on sampling from the frames before it in the same episode, with the first
+frame repeated where the episode is younger than n (as `StateStack.reset` fills it).
+10,000 transitions of 80 float32 frames take 3.2 MB, not 16 MB for stacks of five.
+Used by training and by the robot's online learner alike.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from controller.stack import stack_frames
+
+
+class Batch(NamedTuple):
+    states: np.ndarray       # [batch, frames * columns] float32
+    actions: np.ndarray      # [batch] int64
+    rewards: np.ndarray      # [batch] float32
+    next_states: np.ndarray  # [batch, frames * columns] float32
+    terminated: np.ndarray   # [batch] float32: 1 where the episode ended in a terminal state (no bootstrap)
+
+
+class FrameReplay:
+    """A ring of frames with the transition that left each one.
+
+    Frames get a global index g (0, 1, 2, ...); the slot is g % capacity. Frame g's
+    transition (action, reward, terminated) leads to frame g + 1 when that frame is in the
+    same episode. `start_episode` begins an episode with its first frame; `add` records
+    the action taken from the newest frame and the frame it led to.
+    """
+
+    def __init__(self, capacity: int, memory_frames: int, columns: int = 80) -> None:
+        if not isinstance(capacity, int) or capacity < 2:
+            raise ValueError(f"replay capacity = {capacity!r}: expected an integer >= 2")
+        self.capacity = capacity
+        self.frames_per_state = stack_frames(memory_frames)
+        self.columns = columns
+        self.frames = np.zeros((capacity, columns), dtype=np.float32)
+        self.actions = np.zeros(capacity, dtype=np.int64)
+        self.rewards = np.zeros(capacity, dtype=np.float32)
+        self.terminated = np.zeros(capacity, dtype=bool)
+        self.episode_start = np.zeros(capacity, dtype=np.int64)  # global index of the episode's first frame
+        self.next_index = 0       # global index the next frame gets
+        self._episode_first = -1
+
+    def __len__(self) -> int:
+        """Transitions available to sample."""
+        return max(0, min(self.next_index, self.capacity) - 1)
+
+    def start_episode(self, frame: np.ndarray) -> None:
+        self._episode_first = self.next_index
+        self._write(frame)
+
+    def add(self, action: int, reward: float, next_frame: np.ndarray, terminated: bool) -> None:
+        if self._episode_first < 0:
+            raise RuntimeError("add() before start_episode()")
+        slot = (self.next_index - 1) % self.capacity
+        self.actions[slot] = action
+        self.rewards[slot] = reward
+        self.terminated[slot] = terminated
+        self._write(next_frame)
+
+    def _write(self, frame: np.ndarray) -> None:
+        slot = self.next_index % self.capacity
+        self.frames[slot] = frame
+        self.episode_start[slot] = self._episode_first
+        self.next_index += 1
+
+    def _valid(self, g: np.ndarray) -> np.ndarray:
+        """Frame g has a recorded transition to frame g + 1 in the same episode."""
+        nxt = g + 1
+        return (nxt < self.next_index) & (self.episode_start[nxt % self.capacity] == self.episode_start[g % self.capacity])
+
+    def _states(self, g: np.ndarray) -> np.ndarray:
+        n = self.frames_per_state
+        oldest = max(0, self.next_index - self.capacity)
+        first = np.maximum(self.episode_start[g % self.capacity], oldest)
+        idx = g[:, None] - (n - 1) + np.arange(n)[None, :]
+        idx = np.maximum(idx, first[:, None])
+        return self.frames[idx % self.capacity].reshape(len(g), n * self.columns)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        if len(self) < 1:
+            raise RuntimeError("the replay holds no transition yet")
+        oldest = max(0, self.next_index - self.capacity)
+        g = rng.integers(oldest, self.next_index - 1, size=batch_size)
+        bad = ~self._valid(g)
+        while bad.any():  # the last frame of an episode has no transition: draw again
+            g[bad] = rng.integers(oldest, self.next_index - 1, size=int(bad.sum()))
+            bad = ~self._valid(g)
+        slots = g % self.capacity
+        return Batch(self._states(g), self.actions[slots].copy(), self.rewards[slots].copy(),
+                     self._states(g + 1), self.terminated[slots].astype(np.float32))
+
+    # -- checkpointing: plain arrays, loaded with allow_pickle=False --------------------
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        return {"frames": self.frames.copy(), "actions": self.actions.copy(), "rewards": self.rewards.copy(),
+                "terminated": self.terminated.copy(), "episode_start": self.episode_start.copy(),
+                "counters": np.array([self.next_index, self._episode_first, self.capacity,
+                                      self.frames_per_state, self.columns], dtype=np.int64)}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        counters = np.asarray(state["counters"], dtype=np.int64)
+        capacity, frames, columns = (int(v) for v in counters[2:5])
+        if (capacity, frames, columns) != (self.capacity, self.frames_per_state, self.columns):
+            raise ValueError(
+                f"saved replay of capacity {capacity}, {frames} frames x {columns} columns: expected "
+                f"{self.capacity}, {self.frames_per_state} x {self.columns}"
+            )
+        self.frames[:] = state["frames"]
+        self.actions[:] = state["actions"]
+        self.rewards[:] = state["rewards"]
+        self.terminated[:] = state["terminated"]
+        self.episode_start[:] = state["episode_start"]
+        self.next_index, self._episode_first = int(counters[0]), int(counters[1])

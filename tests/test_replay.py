@@ -1,0 +1,85 @@
+"""Frame replay: rebuilt stacks equal the StateStack's, episode boundaries respected."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller.replay import FrameReplay
+from controller.stack import StateStack
+
+
+def frame(v: float, columns: int = 4) -> np.ndarray:
+    return np.full(columns, v, dtype=np.float32)
+
+
+def fill(replay: FrameReplay, episodes: list[int], columns: int = 4):
+    """Episodes of the given lengths; frame values are unique; returns (state, next_state) by value."""
+    expected = {}
+    value = 0.0
+    for length in episodes:
+        stack = StateStack(replay.frames_per_state if replay.frames_per_state > 1 else 0, columns)
+        replay.start_episode(frame(value, columns))
+        state = stack.reset(frame(value, columns)).copy()
+        for step in range(length):
+            value += 1.0
+            nxt = stack.push(frame(value, columns)).copy()
+            replay.add(step % 3, float(value), frame(value, columns), terminated=step == length - 1)
+            expected[value] = (state, nxt)
+            state = nxt
+        value += 100.0
+    return expected
+
+
+@pytest.mark.parametrize("n", [0, 3, 5])
+def test_sampled_stacks_equal_the_state_stack(n):
+    replay = FrameReplay(1000, n, columns=4)
+    expected = fill(replay, [7, 2, 12, 1, 9])
+    batch = replay.sample(256, np.random.default_rng(0))
+    for s, r, nxt in zip(batch.states, batch.rewards, batch.next_states):
+        want_s, want_n = expected[float(r)]
+        np.testing.assert_array_equal(s, want_s)
+        np.testing.assert_array_equal(nxt, want_n)
+
+
+def test_never_samples_across_an_episode_boundary():
+    replay = FrameReplay(100, 3, columns=1)
+    fill(replay, [3, 3, 3], columns=1)
+    batch = replay.sample(500, np.random.default_rng(1))
+    # next state's newest frame is always its reward's value: same episode, one step later
+    assert np.all(batch.next_states[:, -1] == batch.rewards)
+
+
+def test_ring_overwrites_oldest_and_stays_consistent():
+    replay = FrameReplay(50, 5, columns=4)
+    expected = fill(replay, [30, 30, 30])
+    assert len(replay) == 49
+    batch = replay.sample(400, np.random.default_rng(2))
+    for s, r, nxt in zip(batch.states, batch.rewards, batch.next_states):
+        want_s, want_n = expected[float(r)]
+        np.testing.assert_array_equal(nxt[-4:], want_n[-4:])
+
+
+def test_terminal_flag_and_checkpoint_round_trip(tmp_path):
+    replay = FrameReplay(64, 5, columns=4)
+    fill(replay, [5, 8])
+    path = tmp_path / "replay.npz"
+    np.savez(path, **replay.get_state())
+    other = FrameReplay(64, 5, columns=4)
+    with np.load(path, allow_pickle=False) as data:
+        other.set_state(dict(data))
+    a, b = replay.sample(32, np.random.default_rng(3)), other.sample(32, np.random.default_rng(3))
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="expected"):
+        FrameReplay(64, 3, columns=4).set_state(replay.get_state())
+
+
+def test_bad_use_is_refused():
+    with pytest.raises(ValueError, match="capacity"):
+        FrameReplay(1, 5)
+    replay = FrameReplay(10, 5)
+    with pytest.raises(RuntimeError):
+        replay.add(0, 0.0, frame(1.0, 80), False)
+    with pytest.raises(RuntimeError):
+        replay.sample(4, np.random.default_rng(0))

@@ -1,0 +1,104 @@
+"""Training configuration: the paper's values where it gives them, ours where it does not.
+
+Every value is on the `mmqn train` command line (one flag per field) and checked before
+any work starts; docs/training.md gives the reasons.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, fields
+
+from controller.errors import UserInputError
+from controller.stack import MEMORY_SIZES
+from hil_sim.env import ALL_FAMILIES
+
+
+class TrainConfigError(UserInputError):
+    pass
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    # the paper
+    memory_frames: int = 5                 # short-term memory n; the state is 80 * max(n, 1) wide
+    hidden: tuple[int, ...] = (512, 256)   # MLP 80n -> 512 -> 256 -> 3, ReLU
+    replay_size: int = 10_000              # long-term memory: the latest 10,000 transitions
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.1
+    epsilon_anneal_steps: int = 5_000
+    # what makes DQN reliable and the paper leaves open
+    total_steps: int = 100_000
+    gamma: float = 0.95                    # 5 Hz: a 20-step (4 s) horizon, past the next corner
+    learning_rate: float = 2.5e-4
+    batch_size: int = 32
+    learning_starts: int = 1_000
+    train_every: int = 1
+    target_update_every: int = 1_000       # hard copy, in env steps
+    huber_delta: float = 1.0
+    grad_clip: float = 10.0
+    # the world
+    families: tuple[str, ...] = ALL_FAMILIES
+    max_episode_steps: int = 1_000
+    seed: int = 0
+    # bookkeeping
+    eval_every: int = 25_000
+    eval_episodes: int = 4
+    eval_steps: int = 500
+    checkpoint_every: int = 10_000
+    log_every: int = 1_000
+
+    def __post_init__(self) -> None:
+        def fail(name: str, expected: str) -> None:
+            raise TrainConfigError(f"{name} = {getattr(self, name)!r}: expected {expected}")
+
+        if self.memory_frames not in MEMORY_SIZES:
+            fail("memory_frames", f"one of {MEMORY_SIZES}")
+        if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
+            fail("hidden", "a non-empty list of layer widths >= 1")
+        for name in ("replay_size", "total_steps", "batch_size", "train_every", "target_update_every",
+                     "max_episode_steps", "eval_episodes", "eval_steps", "checkpoint_every", "log_every",
+                     "epsilon_anneal_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                fail(name, "an integer >= 1")
+        for name in ("learning_starts", "eval_every", "seed"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                fail(name, "an integer >= 0")
+        if not (math.isfinite(self.gamma) and 0.0 <= self.gamma < 1.0):
+            fail("gamma", "a discount in [0, 1)")
+        for name in ("learning_rate", "huber_delta", "grad_clip"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                fail(name, "a finite number > 0")
+        for name in ("epsilon_start", "epsilon_end"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                fail(name, "a probability in [0, 1]")
+        if self.replay_size < self.batch_size:
+            fail("replay_size", f">= batch_size ({self.batch_size}): a batch is drawn from the replay")
+        if self.learning_starts < self.batch_size:
+            fail("learning_starts", f">= batch_size ({self.batch_size})")
+        if not self.families or any(f not in ALL_FAMILIES for f in self.families):
+            fail("families", f"a non-empty subset of {list(ALL_FAMILIES)}")
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @property
+    def hash(self) -> str:
+        return hashlib.sha256(self.to_json().encode()).hexdigest()
+
+    @classmethod
+    def from_json(cls, text: str) -> TrainConfig:
+        raw = json.loads(text)
+        known = {f.name for f in fields(cls)}
+        unknown = set(raw) - known
+        if unknown:
+            raise TrainConfigError(f"training config keys {sorted(unknown)}: expected only {sorted(known)}")
+        for key in ("hidden", "families"):
+            if key in raw:
+                raw[key] = tuple(raw[key])
+        return cls(**raw)

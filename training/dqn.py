@@ -1,0 +1,85 @@
+"""DQN as the paper gives it (cleanrl's dqn.py shape): the Q-network and one update.
+
+Layers are named fc0, fc1, ... like the ONNX initializers (controller/model.py), with
+torch.nn.Linear's [out, in] weights, so weights cross between torch, ONNX and the
+robot's numpy learner without a transpose.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from controller.replay import Batch
+
+
+class QNetwork(nn.Module):
+    def __init__(self, width: int, hidden: tuple[int, ...], n_actions: int = 3) -> None:
+        super().__init__()
+        sizes = (width, *hidden, n_actions)
+        self.layers = nn.ModuleDict(OrderedDict(
+            (f"fc{i}", nn.Linear(a, b)) for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:]))
+        ))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        layers = list(self.layers.values())
+        for layer in layers[:-1]:
+            x = F.relu(layer(x))
+        return layers[-1](x)
+
+    def numpy_weights(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [(layer.weight.detach().cpu().numpy().astype(np.float32).copy(),
+                 layer.bias.detach().cpu().numpy().astype(np.float32).copy()) for layer in self.layers.values()]
+
+    def load_numpy_weights(self, weights: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        with torch.no_grad():
+            for layer, (w, b) in zip(self.layers.values(), weights):
+                layer.weight.copy_(torch.from_numpy(np.asarray(w, dtype=np.float32)))
+                layer.bias.copy_(torch.from_numpy(np.asarray(b, dtype=np.float32)))
+
+
+def td_loss(q: QNetwork, target: QNetwork, batch: Batch, gamma: float, huber_delta: float) -> torch.Tensor:
+    """Huber loss between Q(s, a) and r + gamma * max_a' Q_target(s', a') (no bootstrap at a terminal)."""
+    states = torch.from_numpy(batch.states)
+    next_states = torch.from_numpy(batch.next_states)
+    actions = torch.from_numpy(batch.actions)
+    rewards = torch.from_numpy(batch.rewards)
+    terminated = torch.from_numpy(batch.terminated)
+    with torch.no_grad():
+        best_next = target(next_states).max(dim=1).values
+        td_target = rewards + gamma * best_next * (1.0 - terminated)
+    predicted = q(states).gather(1, actions.unsqueeze(1)).squeeze(1)
+    return F.huber_loss(predicted, td_target, delta=huber_delta)
+
+
+def dqn_update(q: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, batch: Batch, gamma: float,
+               huber_delta: float, grad_clip: float) -> float:
+    loss = td_loss(q, target, batch, gamma, huber_delta)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    nn.utils.clip_grad_norm_(q.parameters(), grad_clip)
+    optimizer.step()
+    return float(loss.detach())
+
+
+def optimizer_state_arrays(optimizer: torch.optim.Adam) -> dict[str, np.ndarray]:
+    """Adam's moments and step counts as plain arrays (checkpoints never pickle)."""
+    out: dict[str, np.ndarray] = {}
+    for k, state in optimizer.state_dict()["state"].items():
+        for name, value in state.items():
+            out[f"{k}.{name}"] = value.detach().cpu().numpy() if torch.is_tensor(value) else np.array(value)
+    return out
+
+
+def load_optimizer_state_arrays(optimizer: torch.optim.Adam, arrays: dict[str, np.ndarray]) -> None:
+    state_dict = optimizer.state_dict()
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for key, value in arrays.items():
+        index, name = key.split(".", 1)
+        state.setdefault(int(index), {})[name] = torch.from_numpy(np.array(value))
+    state_dict["state"] = state
+    optimizer.load_state_dict(state_dict)

@@ -1,0 +1,94 @@
+"""Evaluation on held-out maps: coverage, collisions per 1,000 steps, time stuck.
+
+A policy is a function of the pipeline (the robot's perception and memory) to an action;
+the safety shield of the robot can be put in front of any of them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from controller.reward import FORWARD
+from controller.shield import shield
+from hil_sim.env import EnvConfig, ExplorationEnv
+from hil_sim.maps import HELDOUT_SEEDS
+from training.pipeline import ObservationPipeline
+
+Policy = Callable[[ObservationPipeline], int]
+STUCK_TURNS = 25  # turning in place for more than 5 s (25 periods) counts as stuck
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    coverage: float
+    seen: float
+    collisions: int
+    steps: int
+    stuck_steps: int
+    reward: float
+    vetoes: int
+
+    def row(self) -> dict[str, float]:
+        return {"coverage": self.coverage, "seen": self.seen,
+                "collisions_per_1000": 1000.0 * self.collisions / max(self.steps, 1),
+                "stuck_fraction": self.stuck_steps / max(self.steps, 1), "reward": self.reward,
+                "vetoes": self.vetoes}
+
+
+def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Policy, *, seed: int,
+                map_seed: int, family: str, steps: int, use_shield: bool) -> EpisodeResult:
+    obs, info = env.reset(seed=seed, options={"family": family, "map_seed": map_seed})
+    pipeline.reset(obs)
+    shield_cfg = pipeline.controller.shield_config()
+    reward_sum, turning, stuck, vetoes = 0.0, 0, 0, 0
+    for _ in range(steps):
+        action = policy(pipeline)
+        if use_shield:
+            p = pipeline.perceiver.perception()
+            ir_centre = float(pipeline.perceiver.ir[1])
+            decision = shield(action, p.ranges, p.unknown, ir_centre, not np.isnan(ir_centre), shield_cfg)
+            action, vetoes = decision.action, vetoes + int(decision.vetoed)
+        obs, reward, terminated, truncated, info = env.step(action)
+        pipeline.step(obs)
+        reward_sum += reward
+        turning = 0 if action == FORWARD else turning + 1
+        stuck += int(turning > STUCK_TURNS)
+        if terminated or truncated:
+            break
+    return EpisodeResult(info["coverage"], info["seen"], info["collisions"], info["steps"], stuck, reward_sum, vetoes)
+
+
+def q_policy(q: torch.nn.Module) -> Policy:
+    def act(pipeline: ObservationPipeline) -> int:
+        with torch.no_grad():
+            return int(torch.argmax(q(torch.from_numpy(pipeline.state[None, :]))[0]))
+    return act
+
+
+def evaluate_greedy(q: torch.nn.Module, config, episodes: int, steps: int) -> list[dict[str, float]]:
+    """The greedy policy with and without the shield on the first held-out maps, one per family in turn."""
+    env = ExplorationEnv(EnvConfig(families=config.families, map_seeds=HELDOUT_SEEDS,
+                                   max_episode_steps=steps))
+    pipeline = ObservationPipeline(config.memory_frames, _controller(config), env.config.world.ir.max_range)
+    rows = []
+    try:
+        for k in range(episodes):
+            family = config.families[k % len(config.families)]
+            for use_shield in (False, True):
+                result = run_episode(env, pipeline, q_policy(q), seed=k, map_seed=HELDOUT_SEEDS[k],
+                                     family=family, steps=steps, use_shield=use_shield)
+                rows.append({"family": family, "map_seed": HELDOUT_SEEDS[k], "shield": use_shield,
+                             **result.row()})
+    finally:
+        env.close()
+    return rows
+
+
+def _controller(config):
+    from controller.config import ControllerConfig
+
+    return ControllerConfig(memory_frames=config.memory_frames)

@@ -1,0 +1,79 @@
+"""An outside reference: Stable-Baselines3's DQN on the same env, perception and steps.
+
+SB3 sees exactly our network input (the robot's perception pipeline, stacked and scaled)
+through `PerceptionStateEnv`, with the paper's network and our DQN settings, so any
+difference in the evaluation table is the implementation, not the problem.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from controller.config import ControllerConfig
+from hil_sim.env import ExplorationEnv
+from training.config import TrainConfig
+from training.evaluate import Policy
+from training.eval_policies import Candidate
+from training.pipeline import ObservationPipeline
+from training.train import env_config
+
+
+class PerceptionStateEnv(gym.Env):
+    """The exploration env seen through the robot's perception: a flat, scaled state."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: TrainConfig) -> None:
+        self.inner = ExplorationEnv(env_config(config))
+        self.pipeline = ObservationPipeline(config.memory_frames, ControllerConfig(memory_frames=config.memory_frames),
+                                            self.inner.config.world.ir.max_range)
+        width = self.pipeline.stack.width
+        self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(width,), dtype=np.float32)
+        self.action_space = self.inner.action_space
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        obs, info = self.inner.reset(seed=seed, options=options)
+        self.pipeline.reset(obs)
+        return self.pipeline.state.copy(), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.inner.step(action)
+        self.pipeline.step(obs)
+        return self.pipeline.state.copy(), reward, terminated, truncated, info
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def train_sb3_dqn(config: TrainConfig, out: Path, progress: bool = False):
+    from stable_baselines3 import DQN
+
+    env = PerceptionStateEnv(config)
+    model = DQN(
+        "MlpPolicy", env, learning_rate=config.learning_rate, buffer_size=config.replay_size,
+        learning_starts=config.learning_starts, batch_size=config.batch_size, gamma=config.gamma,
+        train_freq=config.train_every, gradient_steps=1, target_update_interval=config.target_update_every,
+        exploration_fraction=config.epsilon_anneal_steps / config.total_steps,
+        exploration_initial_eps=config.epsilon_start, exploration_final_eps=config.epsilon_end,
+        max_grad_norm=config.grad_clip, policy_kwargs={"net_arch": list(config.hidden)}, seed=config.seed,
+        device="cpu", verbose=0,
+    )
+    model.learn(total_timesteps=config.total_steps, progress_bar=progress)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    model.save(out)
+    env.close()
+    return model
+
+
+def sb3_candidate(path: Path, memory_frames: int) -> Candidate:
+    from stable_baselines3 import DQN
+
+    model = DQN.load(path, device="cpu")
+
+    def make() -> Policy:
+        return lambda pipeline: int(model.predict(pipeline.state, deterministic=True)[0])
+    return Candidate(f"SB3 DQN (memory {memory_frames})", memory_frames, make)

@@ -1,0 +1,102 @@
+"""The paper's Figure 6: average reward per episode against steps, per memory size.
+
+`run_sweep` trains every (memory size, seed) pair (resuming any run left unfinished) and
+`plot_figure6` draws the mean over seeds with a 95% confidence band: left every memory
+size, right memory 0 against 5, as the paper's two panels.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from training.config import TrainConfig
+
+
+def run_dir(out: Path, memory: int, seed: int) -> Path:
+    return out / f"m{memory}_s{seed}"
+
+
+def finished(run: Path, total_steps: int) -> bool:
+    state = run / "checkpoint" / "state.json"
+    return state.is_file() and int(json.loads(state.read_text())["step"]) >= total_steps
+
+
+def run_sweep(base: TrainConfig, memories: list[int], seeds: list[int], out: Path, progress: bool = True) -> None:
+    from training.train import train
+
+    for memory in memories:
+        for seed in seeds:
+            run = run_dir(out, memory, seed)
+            if finished(run, base.total_steps):
+                continue
+            config = replace(base, memory_frames=memory, seed=seed)
+            resume = (run / "checkpoint" / "state.json").is_file()
+            train(config, run, resume=resume, progress=progress)
+
+
+def episode_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(step at each episode's end, average reward per step of that episode)."""
+    with open(run / "progress.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    steps = np.array([int(r["step"]) for r in rows], dtype=float)
+    reward = np.array([float(r["episode_reward"]) / max(int(r["episode_length"]), 1) for r in rows])
+    return steps, reward
+
+
+def binned(steps: np.ndarray, values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Mean of the episodes ending in each bin; NaN for an empty bin."""
+    index = np.digitize(steps, edges) - 1
+    return np.array([values[index == k].mean() if np.any(index == k) else np.nan for k in range(len(edges) - 1)])
+
+
+def summarise(out: Path, memories: list[int], seeds: list[int], total_steps: int, bins: int = 20) -> dict:
+    edges = np.linspace(0, total_steps, bins + 1)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    summary: dict = {"steps": centres.tolist(), "seeds": seeds, "memory": {}}
+    for memory in memories:
+        curves = [binned(*episode_curve(run_dir(out, memory, s)), edges) for s in seeds
+                  if (run_dir(out, memory, s) / "progress.csv").is_file()]
+        if not curves:
+            continue
+        stack = np.vstack(curves)
+        n = np.sum(np.isfinite(stack), axis=0)
+        mean = np.nanmean(stack, axis=0)
+        sem = np.nanstd(stack, axis=0, ddof=1) / np.sqrt(np.maximum(n, 1)) if len(curves) > 1 else np.zeros_like(mean)
+        half = 1.96 * np.nan_to_num(sem)
+        last = slice(int(bins * 0.75), bins)   # the last quarter: where the curves have settled
+        summary["memory"][str(memory)] = {"runs": len(curves), "mean": mean.tolist(), "ci95": half.tolist(),
+                                          "final_mean": float(np.nanmean(mean[last])),
+                                          "final_ci95": float(np.nanmean(half[last]))}
+    return summary
+
+
+def plot_figure6(summary: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    steps = np.asarray(summary["steps"])
+    fig = Figure(figsize=(12, 4.5))
+    panels = (fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2))
+    for ax, wanted, title in ((panels[0], None, "short-term memory size"), (panels[1], ("0", "5"), "memory 0 vs 5")):
+        for memory, data in summary["memory"].items():
+            if wanted and memory not in wanted:
+                continue
+            mean, half = np.asarray(data["mean"]), np.asarray(data["ci95"])
+            ax.plot(steps, mean, label=f"memory {memory} ({data['runs']} seeds)")
+            ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
+        ax.set_xlabel("training steps")
+        ax.set_ylabel("average reward per step of each episode")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    tmp.replace(path)

@@ -1,0 +1,195 @@
+"""`train(config, run_dir)`: DQN on the pybullet world through the robot's perception.
+
+The env runs in a worker process (gymnasium's AsyncVectorEnv) and steps while the learner
+updates, so both cores work. Seeded and reproducible for a given seed and machine; a
+checkpoint (weights, optimizer, replay, RNG, counters) every `checkpoint_every` steps and
+on Ctrl-C lets `resume=True` continue. The pybullet world itself cannot be saved: a
+resumed run starts a fresh episode, seeded from the step it resumes at.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from controller.config import ControllerConfig
+from controller.policy import EpsilonSchedule, epsilon_greedy
+from controller.replay import FrameReplay
+from controller.stack import stack_frames
+from hil_sim.env import EnvConfig, ExplorationEnv
+from hil_sim.maps import TRAIN_SEEDS
+from training.checkpoint import load_checkpoint, restore_rng, rng_state, save_checkpoint
+from training.config import TrainConfig
+from training.dqn import QNetwork, dqn_update, load_optimizer_state_arrays, optimizer_state_arrays
+from training.evaluate import evaluate_greedy
+from training.pipeline import ObservationPipeline
+
+PROGRESS_FIELDS = ("step", "episode", "episode_reward", "episode_length", "epsilon", "loss", "coverage",
+                   "collisions", "steps_per_s")
+
+
+@dataclass
+class TrainResult:
+    steps: int
+    seconds: float
+    run_dir: Path
+    interrupted: bool
+
+
+def env_config(config: TrainConfig, map_seeds: range = TRAIN_SEEDS) -> EnvConfig:
+    return EnvConfig(families=config.families, map_seeds=map_seeds, max_episode_steps=config.max_episode_steps)
+
+
+def _make_env(config: TrainConfig):
+    return lambda: ExplorationEnv(env_config(config))
+
+
+class Trainer:
+    def __init__(self, config: TrainConfig, run_dir: Path) -> None:
+        self.config = config
+        self.run_dir = Path(run_dir)
+        self.controller = ControllerConfig(memory_frames=config.memory_frames)
+        width = stack_frames(config.memory_frames) * self.controller.perception.columns
+        torch.manual_seed(config.seed)
+        self.q = QNetwork(width, config.hidden)
+        self.target = QNetwork(width, config.hidden)
+        self.target.load_state_dict(self.q.state_dict())
+        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.learning_rate)
+        self.replay = FrameReplay(config.replay_size, config.memory_frames, self.controller.perception.columns)
+        self.rng = np.random.default_rng(config.seed)
+        self.schedule = EpsilonSchedule(config.epsilon_start, config.epsilon_end, config.epsilon_anneal_steps)
+        self.step = 0
+        self.episode = 0
+        self.pipeline = ObservationPipeline(config.memory_frames, self.controller,
+                                            env_config(config).world.ir.max_range)
+
+    # -- checkpoint ---------------------------------------------------------------------
+
+    def save(self) -> None:
+        weights = {f"q.{k}": v.detach().numpy() for k, v in self.q.state_dict().items()}
+        weights.update({f"target.{k}": v.detach().numpy() for k, v in self.target.state_dict().items()})
+        save_checkpoint(self.run_dir / "checkpoint", weights=weights,
+                        optimizer=optimizer_state_arrays(self.optimizer), replay=self.replay.get_state(),
+                        state={"step": self.step, "episode": self.episode, "rng": rng_state(self.rng),
+                               "torch_rng": torch.get_rng_state().tolist(), "config": self.config.to_json()})
+
+    def load(self) -> None:
+        weights, optimizer, replay, state = load_checkpoint(self.run_dir / "checkpoint")
+        saved = TrainConfig.from_json(state["config"])
+        if replace(saved, total_steps=self.config.total_steps) != self.config:  # a resume may train longer
+            raise ValueError(f"{self.run_dir}: the checkpoint was made with another config "
+                             f"(hash {saved.hash[:12]}, this run {self.config.hash[:12]})")
+        self.q.load_state_dict({k[2:]: torch.from_numpy(v) for k, v in weights.items() if k.startswith("q.")})
+        self.target.load_state_dict({k[7:]: torch.from_numpy(v) for k, v in weights.items()
+                                     if k.startswith("target.")})
+        load_optimizer_state_arrays(self.optimizer, optimizer)
+        self.replay.set_state(replay)
+        self.rng = restore_rng(state["rng"])
+        torch.set_rng_state(torch.tensor(state["torch_rng"], dtype=torch.uint8))
+        self.step, self.episode = int(state["step"]), int(state["episode"])
+
+    # -- the loop -----------------------------------------------------------------------
+
+    def act(self, epsilon: float) -> int:
+        with torch.no_grad():
+            q = self.q(torch.from_numpy(self.pipeline.state[None, :]))[0].numpy()
+        return epsilon_greedy(q, epsilon, self.rng)
+
+    def run(self, progress: bool = True) -> TrainResult:
+        from tqdm import tqdm
+
+        cfg = self.config
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "config.json").write_text(cfg.to_json() + "\n")
+        log_path = self.run_dir / "progress.csv"
+        new_log = not log_path.exists() or self.step == 0
+        log = open(log_path, "w" if new_log else "a", newline="")
+        writer = csv.DictWriter(log, fieldnames=PROGRESS_FIELDS)
+        if new_log:
+            writer.writeheader()
+        envs = gym.vector.AsyncVectorEnv([_make_env(cfg)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        t0, start_step, interrupted = time.perf_counter(), self.step, False
+        bar = tqdm(total=cfg.total_steps, initial=self.step, disable=not progress, unit="step", smoothing=0.05)
+        try:
+            obs, _ = envs.reset(seed=cfg.seed + self.step)
+            self.replay.start_episode(self.pipeline.reset(_first(obs)) * self.pipeline.scale)
+            ep_reward, ep_len, loss = 0.0, 0, float("nan")
+            while self.step < cfg.total_steps:
+                epsilon = self.schedule.value(self.step)
+                action = self.act(epsilon)
+                envs.step_async(np.array([action]))
+                if self.step >= cfg.learning_starts and self.step % cfg.train_every == 0:
+                    loss = dqn_update(self.q, self.target, self.optimizer,
+                                      self.replay.sample(cfg.batch_size, self.rng), cfg.gamma, cfg.huber_delta,
+                                      cfg.grad_clip)
+                obs, reward, terminated, truncated, info = envs.step_wait()
+                self.step += 1
+                if self.step % cfg.target_update_every == 0:
+                    self.target.load_state_dict(self.q.state_dict())
+                done = bool(terminated[0] or truncated[0])
+                final_obs = _unbatch(info["final_obs"]) if done else _first(obs)
+                frame = self.pipeline.step(final_obs) * self.pipeline.scale
+                self.replay.add(action, float(reward[0]), frame, bool(terminated[0]))
+                ep_reward += float(reward[0])
+                ep_len += 1
+                if done:
+                    final = _unbatch(info["final_info"])
+                    writer.writerow({"step": self.step, "episode": self.episode, "episode_reward": ep_reward,
+                                     "episode_length": ep_len, "epsilon": epsilon, "loss": loss,
+                                     "coverage": float(np.asarray(final["coverage"]).reshape(-1)[0]),
+                                     "collisions": int(np.asarray(final["collisions"]).reshape(-1)[0]),
+                                     "steps_per_s": (self.step - start_step) / (time.perf_counter() - t0)})
+                    log.flush()
+                    bar.set_postfix(reward=f"{ep_reward:.1f}", eps=f"{epsilon:.2f}")
+                    self.episode += 1
+                    ep_reward, ep_len = 0.0, 0
+                    self.replay.start_episode(self.pipeline.reset(_first(obs)) * self.pipeline.scale)
+                bar.update(1)
+                if cfg.eval_every and self.step % cfg.eval_every == 0:
+                    self._evaluate()
+                if self.step % cfg.checkpoint_every == 0:
+                    self.save()
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            bar.close()
+            envs.close()
+            log.close()
+        self.save()
+        return TrainResult(self.step, time.perf_counter() - t0, self.run_dir, interrupted)
+
+    def _evaluate(self) -> None:
+        rows = evaluate_greedy(self.q, self.config, episodes=self.config.eval_episodes, steps=self.config.eval_steps)
+        path = self.run_dir / "eval.csv"
+        new = not path.exists()
+        with open(path, "a", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=("step", *rows[0].keys()))
+            if new:
+                writer.writeheader()
+            for row in rows:
+                writer.writerow({"step": self.step, **row})
+
+
+def _first(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Env 0's observation out of a vector env's batched one."""
+    return {k: np.asarray(v)[0] for k, v in obs.items()}
+
+
+def _unbatch(value) -> dict:
+    """Env 0's entry of a vector env's final_obs / final_info (an object array of dicts, or a dict of arrays)."""
+    if isinstance(value, np.ndarray):
+        return value[0]
+    return {k: np.asarray(v)[0] for k, v in value.items()}
+
+
+def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> TrainResult:
+    trainer = Trainer(config, run_dir)
+    if resume:
+        trainer.load()
+    return trainer.run(progress=progress)

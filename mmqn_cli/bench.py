@@ -6,7 +6,7 @@ import argparse
 import importlib
 from pathlib import Path
 
-SUITES = {"env": "bench.env_bench", "controller": "bench.controller_bench"}
+SUITES = {"env": "bench.env_bench", "controller": "bench.controller_bench", "training": "bench.training_bench"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -55,7 +55,7 @@ def test_ring_overwrites_oldest_and_stays_consistent():
     expected = fill(replay, [30, 30, 30])
     assert len(replay) == 49
     batch = replay.sample(400, np.random.default_rng(2))
-    for s, r, nxt in zip(batch.states, batch.rewards, batch.next_states):
+    for _s, r, nxt in zip(batch.states, batch.rewards, batch.next_states):
         want_s, want_n = expected[float(r)]
         np.testing.assert_array_equal(nxt[-4:], want_n[-4:])
 

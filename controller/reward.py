@@ -14,8 +14,8 @@ class RewardConfig:
     obstacle_distance: float = 0.5   # the paper: negative when an obstacle is closer than 0.5 m
     obstacle_penalty: float = -1.0
     collision_penalty: float = -2.0  # touching is worse than being close
-    turn_penalty: float = -0.05      # small negative for a turn, so spinning never pays
-    forward_reward: float = 0.1      # small positive for forward into free space
+    turn_penalty: float = -0.1       # small negative for a turn, so spinning never pays
+    forward_reward: float = 0.2      # small positive for forward into free space
 
     def __post_init__(self) -> None:
         for name in ("obstacle_penalty", "collision_penalty", "turn_penalty"):

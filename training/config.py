@@ -31,7 +31,7 @@ class TrainConfig:
     epsilon_anneal_steps: int = 5_000
     # what makes DQN reliable and the paper leaves open
     total_steps: int = 100_000
-    gamma: float = 0.95                    # 5 Hz: a 20-step (4 s) horizon, past the next corner
+    gamma: float = 0.99                    # 5 Hz: a 100-step (20 s) horizon: escaping a dead end pays
     learning_rate: float = 2.5e-4
     batch_size: int = 32
     learning_starts: int = 1_000

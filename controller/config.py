@@ -5,9 +5,9 @@ One frozen dataclass, validated at construction; the node maps its parameters on
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
+from controller import validation
 from controller.errors import UserInputError
 from controller.kalman import ColumnFilterConfig, RangeFilterConfig
 from controller.model import ExpectedContract
@@ -22,10 +22,8 @@ class ControllerConfigError(UserInputError):
 
 
 def _positive(owner: object, *names: str) -> None:
-    for name in names:
-        value = getattr(owner, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-            raise ControllerConfigError(f"{name} = {value!r}: expected a finite number > 0")
+    # Unqualified names: they are the node's ROS parameter names.
+    validation.positive(owner, *names, error=ControllerConfigError, qualified=False)
 
 
 @dataclass(frozen=True)

@@ -57,6 +57,7 @@ import math
 from dataclasses import dataclass, fields
 
 import numpy as np
+
 from controller.errors import UserInputError
 
 IR_SENSORS = 3  # left, centre, right (DESIGN §1)
@@ -97,6 +98,19 @@ def _state_array(state: dict[str, np.ndarray], key: str, shape: tuple[int, ...],
     array = np.asarray(state[key])
     _check_shape(f"state[{key!r}]", array, shape)
     return array.astype(dtype, copy=True)
+
+
+def _validated_state(state: dict[str, np.ndarray], n: int) -> tuple[np.ndarray, ...]:
+    """x, P, seen, far_count of a saved filter, all checked before anything is touched,
+    so a bad checkpoint changes nothing."""
+    shape = (n,)
+    x = _state_array(state, "x", shape, np.float64)
+    p = _state_array(state, "P", shape, np.float64)
+    seen = _state_array(state, "seen", shape, bool)
+    far_count = _state_array(state, "far_count", shape, np.int64)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p)) and np.all(p > 0)):
+        raise ValueError("state: x must be finite and P finite and > 0")
+    return x, p, seen, far_count
 
 
 # -- depth columns -----------------------------------------------------------------------
@@ -219,14 +233,7 @@ class ColumnFilter:
         }
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
-        shape = (self.config.columns,)
-        # Validate everything before touching the filter, so a bad checkpoint changes nothing.
-        x = _state_array(state, "x", shape, np.float64)
-        p = _state_array(state, "P", shape, np.float64)
-        seen = _state_array(state, "seen", shape, bool)
-        far_count = _state_array(state, "far_count", shape, np.int64)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p)) and np.all(p > 0)):
-            raise ValueError("state: x must be finite and P finite and > 0")
+        x, p, seen, far_count = _validated_state(state, self.config.columns)
         self._x[:], self._p[:], self._seen[:], self._far_count[:] = x, p, seen, far_count
 
 
@@ -351,13 +358,7 @@ class RangeFilter:
         }
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
-        shape = (IR_SENSORS,)
-        x = _state_array(state, "x", shape, np.float64)
-        p = _state_array(state, "P", shape, np.float64)
-        seen = _state_array(state, "seen", shape, bool)
-        far_count = _state_array(state, "far_count", shape, np.int64)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p)) and np.all(p > 0)):
-            raise ValueError("state: x must be finite and P finite and > 0")
+        x, p, seen, far_count = _validated_state(state, IR_SENSORS)
         for i in range(IR_SENSORS):
             self._x[i] = float(x[i])
             self._p[i] = float(p[i])

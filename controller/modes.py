@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass, replace
 from enum import Enum
 
+from controller import validation
+
 
 class Mode(str, Enum):
     EXPLORING = "EXPLORING"
@@ -86,11 +88,8 @@ class ModeConfig:
     undock_s: float = 3.0
 
     def __post_init__(self) -> None:
-        for name in ("battery_timeout_s", "seek_timeout_s", "docking_timeout_s", "dock_lost_s",
-                     "charging_lost_s", "undock_s"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} = {value!r}: expected a finite number of seconds > 0")
+        validation.positive(self, "battery_timeout_s", "seek_timeout_s", "docking_timeout_s", "dock_lost_s",
+                            "charging_lost_s", "undock_s", error=ValueError, qualified=False)
         if not 0.0 < self.battery_low < self.battery_resume <= 1.0:
             raise ValueError(
                 f"battery_low = {self.battery_low!r}, battery_resume = {self.battery_resume!r}: "

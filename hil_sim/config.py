@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from controller import validation
 from controller.errors import UserInputError
 from hil_sim.maps import MapConfig, MapError
 
@@ -19,32 +20,23 @@ class ConfigError(UserInputError):
 
 
 def _fail(owner: object, name: str, value: object, expected: str) -> None:
-    raise ConfigError(f"{type(owner).__name__}.{name} = {value!r}: expected {expected}")
+    validation.fail(owner, name, expected, ConfigError)
 
 
 def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    return validation.is_number(value)
 
 
 def _check_positive(owner: object, *names: str) -> None:
-    for name in names:
-        value = getattr(owner, name)
-        if not _is_number(value) or value <= 0:
-            _fail(owner, name, value, "a finite number > 0")
+    validation.positive(owner, *names, error=ConfigError)
 
 
 def _check_non_negative(owner: object, *names: str) -> None:
-    for name in names:
-        value = getattr(owner, name)
-        if not _is_number(value) or value < 0:
-            _fail(owner, name, value, "a finite number >= 0")
+    validation.non_negative(owner, *names, error=ConfigError)
 
 
 def _check_probability(owner: object, *names: str) -> None:
-    for name in names:
-        value = getattr(owner, name)
-        if not _is_number(value) or not 0.0 <= value <= 1.0:
-            _fail(owner, name, value, "a probability in [0, 1]")
+    validation.probability(owner, *names, error=ConfigError)
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,6 @@ from enum import Enum
 from typing import Callable, Sequence
 
 import numpy as np
-
 from scipy import ndimage
 
 from controller.errors import UserInputError

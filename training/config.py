@@ -11,6 +11,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, fields
 
+from controller import validation
 from controller.errors import UserInputError
 from controller.stack import MEMORY_SIZES
 from hil_sim.env import ALL_FAMILIES
@@ -52,31 +53,23 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         def fail(name: str, expected: str) -> None:
-            raise TrainConfigError(f"{name} = {getattr(self, name)!r}: expected {expected}")
+            validation.fail(self, name, expected, TrainConfigError, qualified=False)
 
         if self.memory_frames not in MEMORY_SIZES:
             fail("memory_frames", f"one of {MEMORY_SIZES}")
         if not self.hidden or any(not isinstance(h, int) or h < 1 for h in self.hidden):
             fail("hidden", "a non-empty list of layer widths >= 1")
-        for name in ("replay_size", "total_steps", "batch_size", "train_every", "target_update_every",
-                     "max_episode_steps", "eval_episodes", "eval_steps", "checkpoint_every", "log_every",
-                     "epsilon_anneal_steps"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                fail(name, "an integer >= 1")
-        for name in ("learning_starts", "eval_every", "seed"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                fail(name, "an integer >= 0")
+        validation.integer_at_least(self, 1, "replay_size", "total_steps", "batch_size", "train_every",
+                                    "target_update_every", "max_episode_steps", "eval_episodes", "eval_steps",
+                                    "checkpoint_every", "log_every", "epsilon_anneal_steps",
+                                    error=TrainConfigError, qualified=False)
+        validation.integer_at_least(self, 0, "learning_starts", "eval_every", "seed",
+                                    error=TrainConfigError, qualified=False)
         if not (math.isfinite(self.gamma) and 0.0 <= self.gamma < 1.0):
             fail("gamma", "a discount in [0, 1)")
-        for name in ("learning_rate", "huber_delta", "grad_clip"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                fail(name, "a finite number > 0")
-        for name in ("epsilon_start", "epsilon_end"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                fail(name, "a probability in [0, 1]")
+        validation.positive(self, "learning_rate", "huber_delta", "grad_clip", error=TrainConfigError,
+                            qualified=False)
+        validation.probability(self, "epsilon_start", "epsilon_end", error=TrainConfigError, qualified=False)
         if self.replay_size < self.batch_size:
             fail("replay_size", f">= batch_size ({self.batch_size}): a batch is drawn from the replay")
         if self.learning_starts < self.batch_size:

@@ -15,8 +15,8 @@ import numpy as np
 from controller.config import ControllerConfig
 from hil_sim.env import ExplorationEnv
 from training.config import TrainConfig
-from training.evaluate import Policy
 from training.eval_policies import Candidate
+from training.evaluate import Policy
 from training.pipeline import ObservationPipeline
 from training.train import env_config
 

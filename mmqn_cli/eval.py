@@ -14,15 +14,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=10, help="episodes per policy (one held-out map each)")
     parser.add_argument("--steps", type=int, default=1500, help="steps per episode (coverage after N steps)")
     parser.add_argument("--families", nargs="+", default=None, help="map families (default: all)")
+    parser.add_argument("--sb3", type=Path, nargs="*", default=[], help="SB3 DQN models (from mmqn sb3) to add")
+    parser.add_argument("--sb3-memory", type=int, default=5, help="the memory size the SB3 models were trained with")
     parser.add_argument("--out", type=Path, default=None, help="write the table as JSON here")
 
 
 def main(args: argparse.Namespace) -> int:
     if args.episodes < 1 or args.steps < 1:
         raise UserInputError(f"--episodes {args.episodes} --steps {args.steps}: expected integers >= 1")
-    for path in args.models:
+    for path in [*args.models, *args.sb3]:
         if not path.is_file():
-            raise UserInputError(f"{path}: expected an ONNX model file")
+            raise UserInputError(f"{path}: expected a model file")
     from hil_sim.env import ALL_FAMILIES
     from training.eval_policies import evaluate, onnx_candidate, random_candidate, reactive_candidate
 
@@ -31,6 +33,10 @@ def main(args: argparse.Namespace) -> int:
     if bad:
         raise UserInputError(f"--families {bad}: expected some of {list(ALL_FAMILIES)}")
     candidates = [random_candidate(0), reactive_candidate()] + [onnx_candidate(p) for p in args.models]
+    if args.sb3:
+        from training.sb3_baseline import sb3_candidate
+
+        candidates += [sb3_candidate(p, args.sb3_memory) for p in args.sb3]
     rows = evaluate(candidates, args.episodes, args.steps, families)
     print(f"{'policy':32} {'shield':6} {'coverage':>9} {'seen':>6} {'coll/1000':>9} {'stuck':>6} {'reward':>8} {'vetoes':>7}")
     for r in rows:

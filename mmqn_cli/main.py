@@ -14,6 +14,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("mmqn_cli.demo", "run one seeded episode in a held-out map with the reactive baseline, print figures, write a PNG"),
     "map": ("mmqn_cli.map", "generate a seeded map and write it as a PNG"),
     "train": ("mmqn_cli.train", "train the Q-network with DQN in the pybullet world (resumable)"),
+    "sb3": ("mmqn_cli.sb3", "train Stable-Baselines3 DQN on the same perception (an outside reference)"),
     "eval": ("mmqn_cli.eval", "evaluate ONNX models against random and reactive baselines on held-out maps"),
     "sweep": ("mmqn_cli.sweep", "memory sizes x seeds: train each and draw the paper's Figure 6"),
     "export": ("mmqn_cli.export", "export a training run's Q-network to ONNX with its metadata and parity check"),

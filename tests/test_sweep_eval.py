@@ -81,3 +81,14 @@ def test_sb3_sees_the_same_state_and_passes_its_checker():
         assert state.shape == (400,) and np.all((state >= 0) & (state <= 1))
     finally:
         env.close()
+
+
+def test_sb3_reference_trains_and_is_evaluated(tmp_path):
+    from training.config import TrainConfig
+    from training.eval_policies import evaluate
+    from training.sb3_baseline import sb3_candidate, train_sb3_dqn
+
+    config = TrainConfig(total_steps=120, learning_starts=64, hidden=(16,), max_episode_steps=60)
+    train_sb3_dqn(config, tmp_path / "sb3.zip")
+    rows = evaluate([sb3_candidate(tmp_path / "sb3.zip", 5)], episodes=1, steps=30, families=("rooms",))
+    assert [r["policy"] for r in rows] == ["SB3 DQN (memory 5)"] * 2

@@ -49,7 +49,7 @@ class TrainConfig:
     eval_episodes: int = 4
     eval_steps: int = 500
     checkpoint_every: int = 10_000
-    log_every: int = 1_000
+    log_every: int = 1_000                 # progress-bar refresh of loss and epsilon, in steps
 
     def __post_init__(self) -> None:
         def fail(name: str, expected: str) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -54,7 +55,9 @@ def binned(steps: np.ndarray, values: np.ndarray, edges: np.ndarray) -> np.ndarr
     return np.array([values[index == k].mean() if np.any(index == k) else np.nan for k in range(len(edges) - 1)])
 
 
-def summarise(out: Path, memories: list[int], seeds: list[int], total_steps: int, bins: int = 20) -> dict:
+def summarise(out: Path, memories: list[int], seeds: list[int], total_steps: int, bins: int | None = None) -> dict:
+    # Episodes are 1,000 steps: bins of at least 2,000 steps hold two or more episodes each.
+    bins = bins or max(4, min(20, total_steps // 2_000))
     edges = np.linspace(0, total_steps, bins + 1)
     centres = 0.5 * (edges[:-1] + edges[1:])
     summary: dict = {"steps": centres.tolist(), "seeds": seeds, "memory": {}}
@@ -65,8 +68,11 @@ def summarise(out: Path, memories: list[int], seeds: list[int], total_steps: int
             continue
         stack = np.vstack(curves)
         n = np.sum(np.isfinite(stack), axis=0)
-        mean = np.nanmean(stack, axis=0)
-        sem = np.nanstd(stack, axis=0, ddof=1) / np.sqrt(np.maximum(n, 1)) if len(curves) > 1 else np.zeros_like(mean)
+        with warnings.catch_warnings():  # a bin before any episode ended is NaN, and stays NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(stack, axis=0)
+            sem = (np.nanstd(stack, axis=0, ddof=1) / np.sqrt(np.maximum(n, 1)) if len(curves) > 1
+                   else np.zeros_like(mean))
         half = 1.96 * np.nan_to_num(sem)
         last = slice(int(bins * 0.75), bins)   # the last quarter: where the curves have settled
         summary["memory"][str(memory)] = {"runs": len(curves), "mean": mean.tolist(), "ci95": half.tolist(),
@@ -89,7 +95,7 @@ def plot_figure6(summary: dict, path: Path) -> None:
             if wanted and memory not in wanted:
                 continue
             mean, half = np.asarray(data["mean"]), np.asarray(data["ci95"])
-            ax.plot(steps, mean, label=f"memory {memory} ({data['runs']} seeds)")
+            ax.plot(steps, mean, marker="o", markersize=3, label=f"memory {memory} ({data['runs']} seeds)")
             ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
         ax.set_xlabel("training steps")
         ax.set_ylabel("average reward per step of each episode")

@@ -119,7 +119,7 @@ class Trainer:
         try:
             obs, _ = envs.reset(seed=cfg.seed + self.step)
             self.replay.start_episode(self.pipeline.reset(_first(obs)) * self.pipeline.scale)
-            ep_reward, ep_len, loss = 0.0, 0, float("nan")
+            ep_reward, ep_len, loss, last_reward = 0.0, 0, float("nan"), float("nan")
             while self.step < cfg.total_steps:
                 epsilon = self.schedule.value(self.step)
                 action = self.act(epsilon)
@@ -146,11 +146,13 @@ class Trainer:
                                      "collisions": int(np.asarray(final["collisions"]).reshape(-1)[0]),
                                      "steps_per_s": (self.step - start_step) / (time.perf_counter() - t0)})
                     log.flush()
-                    bar.set_postfix(reward=f"{ep_reward:.1f}", eps=f"{epsilon:.2f}")
+                    last_reward = ep_reward
                     self.episode += 1
                     ep_reward, ep_len = 0.0, 0
                     self.replay.start_episode(self.pipeline.reset(_first(obs)) * self.pipeline.scale)
                 bar.update(1)
+                if self.step % cfg.log_every == 0:
+                    bar.set_postfix(episode_reward=f"{last_reward:.1f}", loss=f"{loss:.3f}", eps=f"{epsilon:.2f}")
                 if cfg.eval_every and self.step % cfg.eval_every == 0:
                     self._evaluate()
                 if self.step % cfg.checkpoint_every == 0:

@@ -293,8 +293,8 @@ def save_model(model: onnx.ModelProto, path: str | os.PathLike[str]) -> None:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
+            os.fchmod(f.fileno(), 0o644)  # mkstemp's 0600 would hide a shipped model from other users
             os.fsync(f.fileno())
-        os.chmod(temp, 0o644)  # mkstemp's 0600 would hide a shipped model from other users
         os.replace(temp, target)
     except BaseException:
         Path(temp).unlink(missing_ok=True)

@@ -20,7 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for f in fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
         default = getattr(defaults, f.name)
-        if isinstance(default, tuple):
+        if isinstance(default, bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=f"default: {default}")
+        elif isinstance(default, tuple):
             item = type(default[0]) if default else str
             parser.add_argument(flag, nargs="+", type=item, default=None, help=f"default: {' '.join(map(str, default))}")
         else:

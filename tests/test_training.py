@@ -115,3 +115,18 @@ def test_ctrl_c_saves_a_checkpoint_and_says_how_to_resume(tmp_path):
     assert proc.returncode == 130, stderr
     assert "resume with: mmqn train --out" in stdout
     assert (out / "checkpoint" / "state.json").is_file()
+
+
+def test_double_dqn_target_uses_the_online_argmax():
+    torch.manual_seed(1)
+    q, target = QNetwork(6, (4,)), QNetwork(6, (4,))
+    rng = np.random.default_rng(1)
+    batch = Batch(rng.random((4, 6), dtype=np.float32), np.array([0, 1, 2, 1]), rng.random(4, dtype=np.float32),
+                  rng.random((4, 6), dtype=np.float32), np.zeros(4, dtype=np.float32))
+    with torch.no_grad():
+        q_sa = q(torch.from_numpy(batch.states)).numpy()[np.arange(4), batch.actions]
+        choice = q(torch.from_numpy(batch.next_states)).numpy().argmax(axis=1)
+        value = target(torch.from_numpy(batch.next_states)).numpy()[np.arange(4), choice]
+    d = q_sa - (batch.rewards + 0.9 * value)
+    huber = np.where(np.abs(d) <= 1.0, 0.5 * d * d, np.abs(d) - 0.5).mean()
+    assert td_loss(q, target, batch, 0.9, 1.0, double=True).item() == pytest.approx(huber, rel=1e-5)

@@ -39,6 +39,7 @@ class TrainConfig:
     train_every: int = 1
     target_update_every: int = 1_000       # hard copy, in env steps
     huber_delta: float = 1.0
+    double_dqn: bool = False               # choose a' with the online net, value it with the target
     grad_clip: float = 10.0
     # the world
     families: tuple[str, ...] = ALL_FAMILIES

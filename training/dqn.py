@@ -42,23 +42,29 @@ class QNetwork(nn.Module):
                 layer.bias.copy_(torch.from_numpy(np.asarray(b, dtype=np.float32)))
 
 
-def td_loss(q: QNetwork, target: QNetwork, batch: Batch, gamma: float, huber_delta: float) -> torch.Tensor:
-    """Huber loss between Q(s, a) and r + gamma * max_a' Q_target(s', a') (no bootstrap at a terminal)."""
+def td_loss(q: QNetwork, target: QNetwork, batch: Batch, gamma: float, huber_delta: float,
+            double: bool = False) -> torch.Tensor:
+    """Huber loss between Q(s, a) and r + gamma * max_a' Q_target(s', a') (no bootstrap at a terminal);
+    with `double`, a' = argmax Q(s', .) of the online network (van Hasselt et al. 2016)."""
     states = torch.from_numpy(batch.states)
     next_states = torch.from_numpy(batch.next_states)
     actions = torch.from_numpy(batch.actions)
     rewards = torch.from_numpy(batch.rewards)
     terminated = torch.from_numpy(batch.terminated)
     with torch.no_grad():
-        best_next = target(next_states).max(dim=1).values
+        if double:
+            choice = q(next_states).argmax(dim=1, keepdim=True)
+            best_next = target(next_states).gather(1, choice).squeeze(1)
+        else:
+            best_next = target(next_states).max(dim=1).values
         td_target = rewards + gamma * best_next * (1.0 - terminated)
     predicted = q(states).gather(1, actions.unsqueeze(1)).squeeze(1)
     return F.huber_loss(predicted, td_target, delta=huber_delta)
 
 
 def dqn_update(q: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, batch: Batch, gamma: float,
-               huber_delta: float, grad_clip: float) -> float:
-    loss = td_loss(q, target, batch, gamma, huber_delta)
+               huber_delta: float, grad_clip: float, double: bool = False) -> float:
+    loss = td_loss(q, target, batch, gamma, huber_delta, double)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     nn.utils.clip_grad_norm_(q.parameters(), grad_clip)

@@ -127,7 +127,7 @@ class Trainer:
                 if self.step >= cfg.learning_starts and self.step % cfg.train_every == 0:
                     loss = dqn_update(self.q, self.target, self.optimizer,
                                       self.replay.sample(cfg.batch_size, self.rng), cfg.gamma, cfg.huber_delta,
-                                      cfg.grad_clip)
+                                      cfg.grad_clip, cfg.double_dqn)
                 obs, reward, terminated, truncated, info = envs.step_wait()
                 self.step += 1
                 if self.step % cfg.target_update_every == 0:

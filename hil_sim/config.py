@@ -19,12 +19,8 @@ class ConfigError(UserInputError):
     """A configuration value is out of its valid range."""
 
 
-def _fail(owner: object, name: str, value: object, expected: str) -> None:
+def _fail(owner: object, name: str, expected: str) -> None:
     validation.fail(owner, name, expected, ConfigError)
-
-
-def _is_number(value: object) -> bool:
-    return validation.is_number(value)
 
 
 def _check_positive(owner: object, *names: str) -> None:
@@ -56,7 +52,7 @@ class RobotConfig:
         _check_positive(self, "radius", "height", "mass", "linear_speed", "angular_speed")
         _check_non_negative(self, "turn_linear_speed")
         if self.radius > 1.0:
-            _fail(self, "radius", self.radius, "at most 1.0 m for a Kobuki-class robot")
+            _fail(self, "radius", "at most 1.0 m for a Kobuki-class robot")
 
     def action_velocities(self) -> tuple[tuple[float, float], ...]:
         """(linear, angular) for actions 0 left, 1 right, 2 forward."""
@@ -103,19 +99,19 @@ class CameraConfig:
         for name in ("width", "height"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 1280:
-                _fail(self, name, value, "an integer number of pixels in [1, 1280]")
-        if not _is_number(self.hfov_deg) or not 1.0 <= self.hfov_deg <= 170.0:
-            _fail(self, "hfov_deg", self.hfov_deg, "a field of view in degrees in [1, 170]")
-        if not _is_number(self.pitch_deg) or abs(self.pitch_deg) >= 80.0:
-            _fail(self, "pitch_deg", self.pitch_deg, "a tilt in degrees within (-80, 80)")
+                _fail(self, name, "an integer number of pixels in [1, 1280]")
+        if not validation.is_number(self.hfov_deg) or not 1.0 <= self.hfov_deg <= 170.0:
+            _fail(self, "hfov_deg", "a field of view in degrees in [1, 170]")
+        if not validation.is_number(self.pitch_deg) or abs(self.pitch_deg) >= 80.0:
+            _fail(self, "pitch_deg", "a tilt in degrees within (-80, 80)")
         _check_positive(self, "mount_height", "min_range", "max_range", "near_plane", "far_plane")
         _check_non_negative(self, "mount_forward")
         if self.max_range <= self.min_range:
-            _fail(self, "max_range", self.max_range, f"> min_range ({self.min_range})")
+            _fail(self, "max_range", f"> min_range ({self.min_range})")
         if not self.near_plane < self.min_range:
-            _fail(self, "near_plane", self.near_plane, f"< min_range ({self.min_range})")
+            _fail(self, "near_plane", f"< min_range ({self.min_range})")
         if not self.far_plane > self.max_range:
-            _fail(self, "far_plane", self.far_plane, f"> max_range ({self.max_range})")
+            _fail(self, "far_plane", f"> max_range ({self.max_range})")
 
     @property
     def vfov_deg(self) -> float:
@@ -138,12 +134,12 @@ class IRConfig:
     noise_enabled: bool = True
 
     def __post_init__(self) -> None:
-        if len(self.bearings_deg) != 3 or not all(_is_number(b) for b in self.bearings_deg):
-            _fail(self, "bearings_deg", self.bearings_deg, "three finite bearings in degrees")
+        if len(self.bearings_deg) != 3 or not all(validation.is_number(b) for b in self.bearings_deg):
+            _fail(self, "bearings_deg", "three finite bearings in degrees")
         _check_positive(self, "mount_height", "min_range", "max_range")
         _check_non_negative(self, "noise_sigma", "noise_relative")
         if self.max_range <= self.min_range:
-            _fail(self, "max_range", self.max_range, f"> min_range ({self.min_range})")
+            _fail(self, "max_range", f"> min_range ({self.min_range})")
 
 
 @dataclass(frozen=True)
@@ -165,7 +161,7 @@ class BatteryConfig:
         _check_non_negative(self, "idle_power_w", "drive_power_w_per_mps", "turn_power_w_per_radps")
         _check_probability(self, "initial_fraction", "full_threshold")
         if self.voltage_full <= self.voltage_empty:
-            _fail(self, "voltage_full", self.voltage_full, f"> voltage_empty ({self.voltage_empty})")
+            _fail(self, "voltage_full", f"> voltage_empty ({self.voltage_empty})")
 
 
 @dataclass(frozen=True)
@@ -196,7 +192,7 @@ class SensorFaults:
         _check_probability(self, "dropout", "frozen", "nan_frame")
         _check_non_negative(self, "latency_s")
         if not isinstance(self.frozen_steps, int) or isinstance(self.frozen_steps, bool) or self.frozen_steps < 1:
-            _fail(self, "frozen_steps", self.frozen_steps, "an integer >= 1")
+            _fail(self, "frozen_steps", "an integer >= 1")
 
     @property
     def active(self) -> bool:
@@ -219,7 +215,7 @@ class MovingObstacles:
 
     def __post_init__(self) -> None:
         if not isinstance(self.period_steps, int) or isinstance(self.period_steps, bool) or self.period_steps < 0:
-            _fail(self, "period_steps", self.period_steps, "an integer >= 0")
+            _fail(self, "period_steps", "an integer >= 0")
         _check_positive(self, "min_distance_to_robot")
 
 
@@ -245,18 +241,19 @@ class WorldConfig:
 
         valid = [f.value for f in MapFamily]
         if self.family not in valid:
-            _fail(self, "family", self.family, f"one of {valid}")
+            _fail(self, "family", f"one of {valid}")
         _check_positive(self, "control_period_s", "physics_dt")
         if self.physics_dt > self.control_period_s:
-            _fail(self, "physics_dt", self.physics_dt, f"<= control_period_s ({self.control_period_s})")
+            _fail(self, "physics_dt", f"<= control_period_s ({self.control_period_s})")
         if self.physics_dt > 0.05:
-            _fail(self, "physics_dt", self.physics_dt, "<= 0.05 s for stable contacts")
+            _fail(self, "physics_dt", "<= 0.05 s for stable contacts")
         if self.start_pose is not None and (
-            len(self.start_pose) != 3 or not all(_is_number(v) for v in self.start_pose)
+            len(self.start_pose) != 3 or not all(validation.is_number(v) for v in self.start_pose)
         ):
-            _fail(self, "start_pose", self.start_pose, "None or three finite numbers (x, y, yaw)")
+            _fail(self, "start_pose", "None or three finite numbers (x, y, yaw)")
         if self.map.robot_radius != self.robot.radius:
-            _fail(self, "map.robot_radius", self.map.robot_radius, f"the robot radius ({self.robot.radius})")
+            raise ConfigError(f"WorldConfig.map.robot_radius = {self.map.robot_radius!r}: "
+                              f"expected the robot radius ({self.robot.radius})")
 
     @property
     def physics_substeps(self) -> int:

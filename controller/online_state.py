@@ -29,7 +29,7 @@ from controller.online_swap import (
 from controller.perception import PerceptionConfig, perceive
 from controller.policy import EpsilonSchedule, PolicyConfig, QPolicy
 from controller.replay import Batch, FrameReplay
-from controller.reward import RewardConfig, reward
+from controller.reward import RewardConfig, nearest_obstacle, reward
 
 STATE_VERSION = 1
 
@@ -71,15 +71,15 @@ class OnlineConfig:
         return {k: v for k, v in asdict(self).items() if not isinstance(v, dict)}
 
 
-def nearest_range(depth: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig) -> float:
-    """The reward's distance, as hil_sim/env.py computes it: the unfiltered fused minimum."""
-    return float(perceive(depth, ir, cfg).ranges.min())
+def nearest_range(depth: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig, reward_cfg: RewardConfig) -> float:
+    """The reward's distance, as hil_sim/env.py computes it: on the unfiltered fusion."""
+    return nearest_obstacle(perceive(depth, ir, cfg).ranges, reward_cfg)
 
 
 def transition_reward(action: int, sample: StepSample, perception: PerceptionConfig, cfg: RewardConfig) -> float:
     """DESIGN §1's reward (controller/reward.py, training's function) for `action`, given where it led."""
     assert sample.depth is not None and sample.ir is not None
-    return reward(action, nearest_range(sample.depth, sample.ir, perception), sample.contact, cfg)
+    return reward(action, nearest_range(sample.depth, sample.ir, perception, cfg), sample.contact, cfg)
 
 
 def _copy(weights: Weights) -> Weights:

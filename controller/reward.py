@@ -16,6 +16,10 @@ class RewardConfig:
     collision_penalty: float = -2.0  # touching is worse than being close
     turn_penalty: float = -0.1       # small negative for a turn, so spinning never pays
     forward_reward: float = 0.2      # small positive for forward into free space
+    # The perception columns whose nearest range counts against obstacle_distance (end
+    # exclusive): (0, 80) is the whole view; (20, 60), the centre IR's section, is "ahead"
+    # (docs/reward.md: the paper does not say in which direction "closer than 0.5 m" is).
+    proximity_columns: tuple[int, int] = (0, 80)
 
     def __post_init__(self) -> None:
         for name in ("obstacle_penalty", "collision_penalty", "turn_penalty"):
@@ -28,6 +32,20 @@ class RewardConfig:
             raise ValueError(
                 f"RewardConfig.obstacle_distance = {self.obstacle_distance!r}: expected a finite number > 0"
             )
+        c = self.proximity_columns
+        if not (isinstance(c, tuple) and len(c) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in c)
+                and 0 <= c[0] < c[1]):
+            raise ValueError(f"RewardConfig.proximity_columns = {c!r}: expected two column indices (start, end), "
+                             "0 <= start < end")
+
+
+def nearest_obstacle(ranges: np.ndarray, cfg: RewardConfig) -> float:
+    """The reward's distance: the nearest fused range over cfg.proximity_columns."""
+    c0, c1 = cfg.proximity_columns
+    if c1 > len(ranges):
+        raise ValueError(f"RewardConfig.proximity_columns = {cfg.proximity_columns!r}: expected an end <= "
+                         f"{len(ranges)}, the perception's columns")
+    return float(ranges[c0:c1].min())
 
 
 def reward(action: int, nearest: float, collision: bool, cfg: RewardConfig) -> float:

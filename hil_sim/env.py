@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from controller.perception import Perception, PerceptionConfig, perceive
-from controller.reward import RewardConfig, reward
+from controller.reward import RewardConfig, nearest_obstacle, reward
 from hil_sim.config import ConfigError, WorldConfig
 from hil_sim.coverage import CoverageTracker
 from hil_sim.faults import Delivery, FaultInjector, nan_array
@@ -141,7 +141,7 @@ class ExplorationEnv(gym.Env):
         if period and self._steps % period == 0 and self.world.movable:
             self.world.move_obstacles(self._rng)
         obs, fresh, perception = self._sense()
-        nearest = float(perception.ranges.min())
+        nearest = nearest_obstacle(perception.ranges, self.config.reward)
         r = reward(action, nearest, outcome.in_contact, self.config.reward)
         terminated = bool(outcome.in_contact and self.config.terminate_on_collision)
         truncated = self._steps >= self.config.max_episode_steps

@@ -66,8 +66,14 @@ def test_nearest_range_is_the_envs_unfiltered_fused_minimum():
     depth = rng.uniform(0.6, 4.0, (60, 80)).astype(np.float32)
     ir = np.array([np.inf, 0.3, np.nan], np.float32)
     cfg = PerceptionConfig()
-    assert nearest_range(depth, ir, cfg) == float(perceive(depth, ir, cfg).ranges.min()) == pytest.approx(0.3)
-    assert reward(2, nearest_range(depth, ir, cfg), False, RewardConfig()) == RewardConfig().obstacle_penalty
+    assert nearest_range(depth, ir, cfg, RewardConfig()) == float(perceive(depth, ir, cfg).ranges.min()) \
+        == pytest.approx(0.3)
+    assert reward(2, nearest_range(depth, ir, cfg, RewardConfig()), False, RewardConfig()) \
+        == RewardConfig().obstacle_penalty
+    # The left IR's 0.3 m is outside an ahead-only section; the centre's is inside it.
+    ahead = RewardConfig(proximity_columns=(20, 60))
+    assert nearest_range(depth, np.array([0.3, np.inf, np.nan], np.float32), cfg, ahead) > 0.5
+    assert nearest_range(depth, ir, cfg, ahead) == pytest.approx(0.3)
 
 
 def test_the_control_step_never_waits_for_the_learner(model):

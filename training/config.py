@@ -13,6 +13,8 @@ from dataclasses import asdict, dataclass, fields
 
 from controller import validation
 from controller.errors import UserInputError
+from controller.perception import PerceptionConfig
+from controller.reward import RewardConfig
 from controller.stack import MEMORY_SIZES
 from hil_sim.env import ALL_FAMILIES
 
@@ -42,6 +44,7 @@ class TrainConfig:
     double_dqn: bool = False               # choose a' with the online net, value it with the target
     n_step: int = 1                        # rewards summed over n steps before bootstrapping
     turn_commitment: bool = True           # as the controller drives (controller.policy.commit_turn)
+    proximity_columns: tuple[int, ...] = (0, 80)   # the reward's "closer than 0.5 m" looks here (reward.py)
     grad_clip: float = 10.0
     # the world
     families: tuple[str, ...] = ALL_FAMILIES
@@ -77,8 +80,15 @@ class TrainConfig:
             fail("replay_size", f">= batch_size ({self.batch_size}): a batch is drawn from the replay")
         if self.learning_starts < self.batch_size:
             fail("learning_starts", f">= batch_size ({self.batch_size})")
+        c = self.proximity_columns
+        if not (len(c) == 2 and all(isinstance(v, int) for v in c) and 0 <= c[0] < c[1] <= PerceptionConfig().columns):
+            fail("proximity_columns", f"two column indices START END, 0 <= START < END <= {PerceptionConfig().columns}")
         if not self.families or any(f not in ALL_FAMILIES for f in self.families):
             fail("families", f"a non-empty subset of {list(ALL_FAMILIES)}")
+
+    @property
+    def reward(self) -> RewardConfig:
+        return RewardConfig(proximity_columns=(int(self.proximity_columns[0]), int(self.proximity_columns[1])))
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
@@ -94,7 +104,7 @@ class TrainConfig:
         unknown = set(raw) - known
         if unknown:
             raise TrainConfigError(f"training config keys {sorted(unknown)}: expected only {sorted(known)}")
-        for key in ("hidden", "families"):
+        for key in ("hidden", "families", "proximity_columns"):
             if key in raw:
                 raw[key] = tuple(raw[key])
         return cls(**raw)

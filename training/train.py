@@ -53,7 +53,8 @@ class TrainResult:
 
 
 def env_config(config: TrainConfig, map_seeds: range = TRAIN_SEEDS) -> EnvConfig:
-    return EnvConfig(families=config.families, map_seeds=map_seeds, max_episode_steps=config.max_episode_steps)
+    return EnvConfig(families=config.families, map_seeds=map_seeds, max_episode_steps=config.max_episode_steps,
+                     reward=config.reward)
 
 
 def _make_env(config: TrainConfig):

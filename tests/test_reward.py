@@ -1,0 +1,53 @@
+"""The reward's distance: which columns count as "closer than 0.5 m"."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller.reward import FORWARD, RewardConfig, nearest_obstacle, reward
+
+
+def _ranges(close_column: int, close: float = 0.3) -> np.ndarray:
+    ranges = np.full(80, 3.0, dtype=np.float32)
+    ranges[close_column] = close
+    return ranges
+
+
+def test_the_whole_view_counts_by_default():
+    cfg = RewardConfig()
+    assert cfg.proximity_columns == (0, 80)
+    assert nearest_obstacle(_ranges(5), cfg) == pytest.approx(0.3)
+    assert reward(FORWARD, nearest_obstacle(_ranges(5), cfg), False, cfg) == cfg.obstacle_penalty
+
+
+def test_ahead_only_ignores_a_wall_at_the_side_and_not_one_ahead():
+    cfg = RewardConfig(proximity_columns=(20, 60))
+    assert nearest_obstacle(_ranges(5), cfg) == pytest.approx(3.0)
+    assert reward(FORWARD, nearest_obstacle(_ranges(5), cfg), False, cfg) == cfg.forward_reward
+    assert nearest_obstacle(_ranges(20), cfg) == pytest.approx(0.3)      # first column of the section
+    assert nearest_obstacle(_ranges(60), cfg) == pytest.approx(3.0)      # end exclusive
+
+
+@pytest.mark.parametrize("columns", [(60, 20), (5, 5), (-1, 10), (0.5, 10), (True, 10), (1, 2, 3), [0, 80]])
+def test_bad_columns_are_refused_by_name(columns):
+    with pytest.raises(ValueError, match="proximity_columns"):
+        RewardConfig(proximity_columns=columns)
+
+
+def test_columns_beyond_the_perception_are_refused():
+    with pytest.raises(ValueError, match=r"proximity_columns = \(0, 90\).*<= 80"):
+        nearest_obstacle(np.ones(80, np.float32), RewardConfig(proximity_columns=(0, 90)))
+
+
+def test_training_config_carries_the_columns_into_the_env():
+    from training.config import TrainConfig, TrainConfigError
+    from training.train import env_config
+
+    config = TrainConfig(proximity_columns=(20, 60))
+    assert env_config(config).reward == RewardConfig(proximity_columns=(20, 60))
+    assert TrainConfig.from_json(config.to_json()) == config
+    old = config.to_json().replace(', "proximity_columns": [20, 60]', "")   # a run saved before the field
+    assert TrainConfig.from_json(old).proximity_columns == (0, 80)
+    with pytest.raises(TrainConfigError, match="proximity_columns"):
+        TrainConfig(proximity_columns=(0, 81))

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import tempfile
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -17,21 +19,22 @@ from controller.policy import QPolicy
 from controller.readings import BatteryReading, DepthReading, RangeReading, Readings
 
 PAPER_LAYERS = (512, 256)
+SMALL_LAYERS = (128, 64)   # 0.24 MB of weights against the paper's 1.35 MB: what the weights cost in the step
 
 
-def paper_weights(width: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+def paper_weights(width: int, seed: int = 0, layers: tuple[int, ...] = PAPER_LAYERS) -> list[tuple[np.ndarray, np.ndarray]]:
     rng = np.random.default_rng(seed)
-    sizes = (width, *PAPER_LAYERS, 3)
+    sizes = (width, *layers, 3)
     return [(rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32), np.zeros(o, np.float32))
             for i, o in zip(sizes[:-1], sizes[1:])]
 
 
-def _model(directory: Path, config: ControllerConfig) -> tuple[Path, list]:
+def _model(directory: Path, config: ControllerConfig, layers: tuple[int, ...] = PAPER_LAYERS) -> tuple[Path, list]:
     contract = config.expected_contract()
-    weights = paper_weights(contract.width)
+    weights = paper_weights(contract.width, layers=layers)
     metadata = build_metadata(weights, contract, training_config=json.dumps({"bench": True}),
                               action_velocities=config.action_velocities(), rng=np.random.default_rng(0))
-    path = directory / "bench.onnx"
+    path = directory / f"bench{'-'.join(map(str, layers))}.onnx"
     save_model(build_q_network(weights, metadata), path)
     return path, weights
 
@@ -65,6 +68,10 @@ def _torch_forward(weights):
 
 def _step_timings(controller: Controller, frame: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     """Each step gets a fresh, noisy frame with a new stamp: the full pipeline runs."""
+    return timings(_stepper(controller, frame, rng), n, warmup=20)
+
+
+def _stepper(controller: Controller, frame: np.ndarray, rng: np.random.Generator) -> Callable[[], None]:
     period = controller.config.control_period_s
     frames = [np.clip(frame + rng.normal(0, 0.02, frame.shape).astype(np.float32), 0.6, 4.5) for _ in range(8)]
     ir = np.array([np.inf, 1.2, np.inf], dtype=np.float32)
@@ -75,13 +82,15 @@ def _step_timings(controller: Controller, frame: np.ndarray, n: int, rng: np.ran
         k = clock["k"] = clock["k"] + 1
         controller.step(Readings(DepthReading(frames[k % 8], t), RangeReading(ir, t),
                                  BatteryReading(0.9, False, -1.0, t)), t)
-    return timings(one, n, warmup=20)
+    return one
 
 
-def _jitter_floor(target_s: float, n: int) -> np.ndarray:
+def _jitter_floor(target_s: float, n: int, between: Callable[[], object]) -> np.ndarray:
     """A fixed workload of the step's character (small numpy ops and Python, plus one
-    400-512 matrix product) as long as the step's median: its tail is this machine's own
-    (preemption, a busy sibling core, cache neighbours), which no change to our code removes."""
+    400-512 matrix product) as long as the step's median, each sample run after one
+    untimed `between()` (a control step), so it finds the caches as a step leaves them, as
+    the step does. Its tail is this machine's own (the host's 250 Hz preemption, the L2 a
+    step's weights evict), which no change to the step's code removes."""
     rng = np.random.default_rng(1)
     w = rng.random((400, 512)).astype(np.float32)
     x = rng.random((1, 400)).astype(np.float32)
@@ -100,7 +109,13 @@ def _jitter_floor(target_s: float, n: int) -> np.ndarray:
     def work() -> None:
         for _ in range(reps):
             unit()
-    return timings(work, n)
+    out = np.empty(n)
+    for k in range(n):
+        between()
+        t0 = time.perf_counter()
+        work()
+        out[k] = time.perf_counter() - t0
+    return out
 
 
 def _filterpy_step(frame_band: np.ndarray):
@@ -181,13 +196,20 @@ def run(quick: bool = False) -> list[Result]:
         forward = _torch_forward(weights)
         torch_eager = timings(lambda: forward(x), n, warmup=50)
         filt = timings(_filterpy_step(np.full(80, 3.0)), max(n // 10, 50))
-        floor = _jitter_floor(float(np.median(step80)), n)
+        other = Controller(config, policy, np.random.default_rng(1), 0.0)
+        between = _stepper(other, small, np.random.default_rng(1))
+        floor = _jitter_floor(float(np.median(step80)), n, between)
+        small_path, _ = _model(Path(tmp), config, SMALL_LAYERS)
+        small_policy = QPolicy.load(small_path, config.expected_contract())
+        step_small = _step_timings(Controller(config, small_policy, np.random.default_rng(0), 0.0), small, n, rng)
         rss, rss_bare = _peak_rss_mb("controller", tmp), _peak_rss_mb("bare", tmp)
     us = 1e6
     p99 = blockwise_p99
     return [
-        result("controller.step 80x60 p99", p99(step80) * us, "us", "fixed numpy work, same p50: its p99",
+        result("controller.step 80x60 p99", p99(step80) * us, "us", "fixed work, same p50, between steps",
                p99(floor) * us, "<= 300"),
+        result("controller.step 80x60 p50, small", float(np.median(step_small)) * us, "us",
+               "the same step, paper net, p50", float(np.median(step80)) * us),
         result("controller.step 80x60 p50", float(np.median(step80)) * us, "us", "filterpy 80-column loop",
                float(np.median(filt)) * us),
         result("controller.step 640x480 p99", p99(step640) * us, "us", "filterpy 80-column loop",

@@ -1,4 +1,5 @@
-"""Where a dock may stand: the checks behind `mmqn hil --dock-pose` and the demo's start-room dock.
+"""Where a dock may stand and the robot start: the checks behind `mmqn hil --dock-pose` and
+`--start-pose`, the demo's start-room dock, and the docking trials' starts in view of the dock.
 
 Pure functions of the grid map (no pybullet calls): a dock is its front face's centre and
 outward normal (maps.DockSite); its body is world.DOCK_DEPTH deep and world.DOCK_WIDTH wide.
@@ -79,6 +80,31 @@ def place_dock(grid: GridMap, pose: tuple[float, float, float], robot_radius: fl
     if problem is not None:
         raise ConfigError(f"--dock-pose {format_pose(pose)} on {grid.family.value} {grid.seed}: {problem}")
     return dataclasses.replace(grid, dock=dock)
+
+
+def start_problem(grid: GridMap, pose: tuple[float, float, float], robot_radius: float) -> str | None:
+    """Why the robot cannot start at `pose` (x, y, yaw, map metres), or None: its footprint free
+    and inside the map, on the part of the map reachable from the map's start, clear of the dock."""
+    x, y, yaw = pose
+    if not all(math.isfinite(v) for v in pose):
+        return f"expected finite numbers, found ({x!r}, {y!r}, {yaw!r})"
+    if not is_pose_free(grid, x, y, robot_radius):
+        return (f"expected the {robot_radius} m footprint inside the {grid.width_m:g} x {grid.height_m:g} m map "
+                "on free space, found it outside or on a wall or obstacle")
+    if not grid.reachable[int(y / grid.resolution), int(x / grid.resolution)]:
+        return "expected a pose reachable from the map's start, found it cut off"
+    gap = float(np.min(np.hypot(*(dock_body_points(grid.dock) - (x, y)).T)))
+    if gap <= robot_radius:
+        return f"expected the robot clear of the dock's body, found it {gap:.2f} m from it"
+    return None
+
+
+def dock_alignment(pose: tuple[float, float, float], dock: DockSite) -> tuple[float, float]:
+    """(lateral m, heading deg) of a robot at `pose` against the dock: its centre off the dock's
+    axis (signed, left of the outward normal positive) and its heading off facing the dock."""
+    x, y, yaw = pose
+    lateral = -math.sin(dock.yaw) * (x - dock.x) + math.cos(dock.yaw) * (y - dock.y)
+    return lateral, math.degrees(wrap_angle(yaw - (dock.yaw + math.pi)))
 
 
 def format_pose(pose: tuple[float, float, float]) -> str:

@@ -77,8 +77,11 @@ def mmqn_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "mmqn_cli.main", *args]
 
 
-def controller_command(model: Path = REPO_MODEL, *ros_args: str) -> list[str]:
-    return mmqn_command("run", "--model", str(model), "--ros-args", "-p", "use_sim_time:=true", *ros_args)
+def controller_command(model: Path = REPO_MODEL, *ros_args: str, seed: int | None = None) -> list[str]:
+    """`mmqn run` on sim time. A seed makes its random draws repeat (SEEKING_DOCK's
+    seek_epsilon actions), so a demo or a trial does too."""
+    seeded = () if seed is None else ("--seed", str(seed))
+    return mmqn_command("run", "--model", str(model), *seeded, "--ros-args", "-p", "use_sim_time:=true", *ros_args)
 
 
 class Process:

@@ -27,7 +27,7 @@ import numpy as np
 from controller.errors import UserInputError
 from hil_sim.config import BatteryConfig, DockConfig, WorldConfig
 from hil_sim.coverage import CoverageTracker
-from hil_sim.dock_site import place_dock
+from hil_sim.dock_site import dock_alignment, place_dock
 from hil_sim.fault_schedule import ScheduledFault
 from hil_sim.hil_clock import (
     REAL_RATES,
@@ -78,6 +78,7 @@ class HilConfig:
     # --dock-pose: the dock stands here (face centre x, y and outward normal yaw, map metres)
     # instead of the map's site; None = the map's.
     dock_pose: tuple[float, float, float] | None = None
+    start_pose: tuple[float, float, float] | None = None   # --start-pose; None = the map's start
 
 
 DISCOVERY_SETTLE_S = 1.0
@@ -218,7 +219,7 @@ class Run:
 
     def __init__(self, config: HilConfig) -> None:
         self.config = config
-        wc = WorldConfig(family=config.family, battery=config.battery, dock=config.dock)
+        wc = WorldConfig(family=config.family, battery=config.battery, dock=config.dock, start_pose=config.start_pose)
         self.grid = generate_map(config.family, config.map_seed, wc.map)
         if config.dock_pose is not None:
             self.grid = place_dock(self.grid, config.dock_pose, wc.robot.radius)
@@ -267,6 +268,8 @@ class Run:
             if seconds < self.world.config.physics_dt / 2:
                 continue
             outcome = self.world.step(v.linear, v.angular, seconds)
+            if outcome.docked and not self.stats.docking.docked:
+                self.stats.docking.contact(self.elapsed, *dock_alignment(self.world.pose(), self.grid.dock))
             self.stats.docking.step(outcome.docked, seconds, self.world.battery_reading().percentage)
             if outcome.new_collision:
                 x, y, _ = self.world.pose()
@@ -370,6 +373,7 @@ class Run:
         wall = time.perf_counter() - self.wall_start
         extra = {
             "map": {"family": cfg.family, "seed": cfg.map_seed, "split": split_of(cfg.map_seed)},
+            "start_pose": [round(v, 4) for v in self.stats.trajectory[0]] if self.stats.trajectory else None,
             "clock": cfg.clock.value,
             "status": self.status,
             "depth": {"encoding": cfg.depth.encoding, "size": [cfg.depth.width, cfg.depth.height],

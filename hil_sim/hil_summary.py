@@ -47,14 +47,23 @@ class CounterTotal:
 
 
 class DockingTally:
-    """Charging contacts made (distinct dockings), seconds on them, the battery's range."""
+    """Charging contacts made (distinct dockings), seconds on them, the battery's range, and
+    where each contact began: run time, lateral offset and heading error against the dock."""
 
     def __init__(self) -> None:
+        self.contacts: list[dict[str, float]] = []
         self.dockings = 0
         self.docked_s = 0.0
         self.battery_min = math.inf
         self.battery_max = -math.inf
         self._docked = False
+
+    @property
+    def docked(self) -> bool:
+        return self._docked
+
+    def contact(self, t: float, lateral_m: float, heading_deg: float) -> None:
+        self.contacts.append({"t": round(t, 3), "lateral_m": round(lateral_m, 4), "heading_deg": round(heading_deg, 2)})
 
     def step(self, docked: bool, seconds: float, battery: float) -> None:
         self.dockings += int(docked and not self._docked)
@@ -64,7 +73,7 @@ class DockingTally:
 
     def summary(self) -> dict[str, Any]:
         seen = math.isfinite(self.battery_min)
-        return {"dockings": self.dockings, "docked_s": round(self.docked_s, 3),
+        return {"dockings": self.dockings, "docked_s": round(self.docked_s, 3), "contacts": self.contacts,
                 "battery_min": round(self.battery_min, 4) if seen else None,
                 "battery_max": round(self.battery_max, 4) if seen else None}
 

@@ -137,13 +137,6 @@ def demo_dock(family: str, seed: int) -> tuple[tuple[float, float, float] | None
         "(docs/hil.md)")
 
 
-def seeded(argv: list[str], seed: int = 0) -> list[str]:
-    """`mmqn run` with --seed before its --ros-args (what follows goes to rclpy): SEEKING_DOCK
-    draws random actions (seek_epsilon), and seeded they repeat, so the demo does too."""
-    cut = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
-    return [*argv[:cut], "--seed", str(seed), *argv[cut:]]
-
-
 def main(args: argparse.Namespace) -> int:
     from hil_sim.hil_launch import (
         Process,
@@ -190,7 +183,7 @@ def main(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     processes: list[Process] = []
     try:
-        controller = Process("controller", seeded(controller_command()), env, out / "controller.log")
+        controller = Process("controller", controller_command(seed=0), env, out / "controller.log")
         processes.append(controller)
         hil = Process("hil", hil_argv, env, out / "hil.log")
         processes.append(hil)

@@ -61,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "metres, origin at the map's lower-left corner) and its outward normal (yaw, rad). "
                              "Checked: inside the map, on free space, facing 0.5 m of free, reachable space, "
                              "clear of the start (the demo uses it to put the dock in the start room)")
+    parser.add_argument("--start-pose", default=None, metavar="X,Y,YAW",
+                        help="start the robot here (map metres, radians) instead of the map's start; free, "
+                             "reachable and clear of the dock (`mmqn dock-trials` uses it)")
     parser.add_argument("--print-summary", action="store_true", help="print the summary JSON when done")
 
 
@@ -120,6 +123,7 @@ def build_config(args: argparse.Namespace):
     faults = parse_faults(args.fault)
     battery, dock = _battery_and_dock(args)
     dock_pose = _dock_pose(args)
+    start_pose = _start_pose(args, dock_pose)
     outputs = {}
     for option, path in (("--record", args.record), ("--summary", args.summary), ("--png", args.png),
                          ("--trace", args.trace)):
@@ -131,6 +135,7 @@ def build_config(args: argparse.Namespace):
         summary=outputs["--summary"], png=outputs["--png"], trace=outputs["--trace"],
         lockstep_timeout_s=args.lockstep_timeout,
         wait_s=args.wait, controller_node=args.controller_node, battery=battery, dock=dock, dock_pose=dock_pose,
+        start_pose=start_pose,
     )
 
 
@@ -164,6 +169,26 @@ def _dock_pose(args: argparse.Namespace) -> tuple[float, float, float] | None:
     pose = parse_pose("--dock-pose", args.dock_pose)
     wc = WorldConfig(family=args.family)
     place_dock(generate_map(args.family, args.map_seed, wc.map), pose, wc.robot.radius)
+    return pose
+
+
+def _start_pose(args: argparse.Namespace, dock_pose: tuple[float, float, float] | None
+                ) -> tuple[float, float, float] | None:
+    """The --start-pose, checked against the map and its dock (the placed one, if any)."""
+    if args.start_pose is None:
+        return None
+    from hil_sim.config import WorldConfig
+    from hil_sim.dock_site import place_dock, start_problem
+    from hil_sim.maps import generate_map
+
+    pose = parse_pose("--start-pose", args.start_pose)
+    wc = WorldConfig(family=args.family)
+    grid = generate_map(args.family, args.map_seed, wc.map)
+    if dock_pose is not None:
+        grid = place_dock(grid, dock_pose, wc.robot.radius)
+    problem = start_problem(grid, pose, wc.robot.radius)
+    if problem is not None:
+        raise UserInputError(f"--start-pose {args.start_pose} on {args.family} {args.map_seed}: {problem}")
     return pose
 
 

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("mmqn_cli.export", "export a training run's Q-network to ONNX with its metadata and parity check"),
     "run": ("mmqn_cli.run", "run the ROS 2 controller node (the shipped model by default); --ros-args pass through"),
     "hil": ("mmqn_cli.hil", "run the pybullet HIL stand-in node that speaks the robot's ROS 2 topics"),
+    "dock-trials": ("mmqn_cli.dock_trials", "seeded HIL docking attempts from random starts in view of the dock"),
     "adapt": ("mmqn_cli.adapt", "online learning vs the frozen model in a held-out map with moved boxes (Figures 9-10)"),
     "bench": ("mmqn_cli.bench", "run the benchmark suite, print a table, write bench/results/latest.json"),
 }

@@ -54,8 +54,10 @@ from controller.readings import (
 from controller.shield import ShieldConfig
 from hil_sim.battery import STATUS_CHARGING, STATUS_FULL
 from hil_sim.config import DockConfig, WorldConfig
-from hil_sim.maps import generate_map, is_pose_free
-from hil_sim.world import World, wrap_angle
+from hil_sim.dock_site import dock_alignment
+from hil_sim.dock_trials import start_in_view
+from hil_sim.maps import generate_map
+from hil_sim.world import World
 
 MODEL = Path(__file__).resolve().parent.parent / "models" / "mmqn.onnx"
 
@@ -82,23 +84,6 @@ def readings_from(world: World, rng: np.random.Generator, t: float) -> Readings:
         dock=None if dock is None else DockReading(*dock, t), bumper=BumperReading(world.bumper, t))
 
 
-def start_in_view(world: World, rng: np.random.Generator, near: float = 0.8, far: float = 2.0
-                  ) -> tuple[float, float, float]:
-    """A free pose `near`-`far` m in front of the dock, within 60 deg of its normal, the dock in view."""
-    dock = world.grid.dock
-    for _ in range(2000):
-        distance, off = rng.uniform(near, far), rng.uniform(-math.radians(60), math.radians(60))
-        x = dock.x + distance * math.cos(dock.yaw + off)
-        y = dock.y + distance * math.sin(dock.yaw + off)
-        facing = math.atan2(dock.y - y, dock.x - x) + rng.uniform(-math.radians(20), math.radians(20))
-        if not is_pose_free(world.grid, x, y, world.config.robot.radius + 0.05):
-            continue
-        world.reset_robot((x, y, facing))
-        if world.dock_pose(rng) is not None:
-            return x, y, facing
-    raise RuntimeError("no start pose with the dock in view")
-
-
 def run_attempt(world: World, policy: QPolicy, config: ControllerConfig, seed: int, limit_s: float = 90.0
                 ) -> Attempt:
     rng = np.random.default_rng(seed)
@@ -121,10 +106,7 @@ def run_attempt(world: World, policy: QPolicy, config: ControllerConfig, seed: i
             break
         world.step(cmd.linear, cmd.angular)
         t += period
-    dock = world.grid.dock
-    x, y, yaw = world.pose()
-    lateral = -math.sin(dock.yaw) * (x - dock.x) + math.cos(dock.yaw) * (y - dock.y)
-    heading = math.degrees(wrap_angle(yaw - (dock.yaw + math.pi)))
+    lateral, heading = dock_alignment(world.pose(), world.grid.dock)
     return Attempt(seed, start, charged is not None, mode.value,
                    math.nan if charged is None or entered is None else charged - entered,
                    lateral, heading, world.collisions, tries)

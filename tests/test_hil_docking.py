@@ -164,3 +164,16 @@ def test_battery_messages_stop_and_the_robot_seeks_the_dock(tmp_path):
                                                               ("LOW_BATTERY", "SEEKING_DOCK")], run.transitions
     assert run.transitions[0][3] == "unknown", "the battery went stale: unknown counts as low"
     assert "SEEKING_DOCK" in run.summary["modes"]
+
+
+def test_a_seeded_trial_from_a_start_in_view_docks_aligned(tmp_path):
+    """`mmqn dock-trials`' path, one attempt: the node and the stand-in over DDS, the robot
+    started in view of the map's dock with the battery under battery_low."""
+    from hil_sim.dock_trials import TrialConfig, run_trials
+
+    result = run_trials(TrialConfig(attempts=1, first_seed=3, duration_s=40.0), tmp_path)
+    attempt = result["attempts"][0]
+    assert attempt["docked"], (attempt, (tmp_path / "attempt003" / "controller.log").read_text()[-2000:])
+    assert 0 < attempt["seconds"] < 40 and attempt["collisions"] == 0
+    assert abs(attempt["lateral_m"]) < 0.05 and abs(attempt["heading_deg"]) < 10.0   # the contacts' tolerances
+    assert result["summary"]["success_rate"] == 1.0

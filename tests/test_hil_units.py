@@ -285,10 +285,36 @@ def test_transitions_are_timed_from_the_start_and_junk_is_dropped():
 
 def test_docking_tally_counts_distinct_contacts_time_on_them_and_the_battery_range():
     tally = DockingTally()
-    assert tally.summary() == {"dockings": 0, "docked_s": 0.0, "battery_min": None, "battery_max": None}
+    assert tally.summary() == {"dockings": 0, "docked_s": 0.0, "contacts": [], "battery_min": None,
+                               "battery_max": None}
     for docked, battery in ((False, 0.21), (True, 0.2), (True, 0.5), (False, 0.8), (True, 0.79), (False, 0.78)):
+        if docked and not tally.docked:
+            tally.contact(battery * 10, 0.0021, -1.5)
         tally.step(docked, 0.2, battery)
-    assert tally.summary() == {"dockings": 2, "docked_s": 0.6, "battery_min": 0.2, "battery_max": 0.8}
+    assert tally.summary() == {"dockings": 2, "docked_s": 0.6, "battery_min": 0.2, "battery_max": 0.8,
+                               "contacts": [{"t": 2.0, "lateral_m": 0.0021, "heading_deg": -1.5},
+                                            {"t": 7.9, "lateral_m": 0.0021, "heading_deg": -1.5}]}
+
+
+def test_dock_alignment_and_trial_outcome():
+    from hil_sim.dock_site import dock_alignment
+    from hil_sim.dock_trials import outcome, summarise
+    from hil_sim.maps import DockSite
+
+    dock = DockSite(1.0, 2.0, math.pi / 2)                  # facing +y: docked, the robot faces -y
+    lateral, heading = dock_alignment((0.99, 2.2, -math.pi / 2 + math.radians(3)), dock)
+    assert lateral == pytest.approx(0.01) and heading == pytest.approx(3.0)
+    summary = {"mode_transitions": [{"t": 1.0, "to": "LOW_BATTERY"}, {"t": 1.2, "to": "SEEKING_DOCK"},
+                                    {"t": 2.0, "to": "DOCKING"}, {"t": 15.5, "to": "CHARGING"}],
+               "docking": {"contacts": [{"t": 15.3, "lateral_m": -0.002, "heading_deg": 1.1}]}, "collisions": 0}
+    done = outcome(summary)
+    assert done == {"docked": True, "seconds": 13.5, "lateral_m": -0.002, "heading_deg": 1.1, "docking_entries": 1,
+                    "collisions": 0, "final_mode": "CHARGING"}
+    failed = outcome({"mode_transitions": [{"t": 2.0, "to": "DOCKING"}, {"t": 90.0, "to": "HUMAN_ASSIST"}]})
+    assert not failed["docked"] and failed["seconds"] is None and failed["final_mode"] == "HUMAN_ASSIST"
+    s = summarise([{"seed": 0, **done}, {"seed": 1, **failed}])
+    assert s["success_rate"] == 0.5 and s["time_to_dock_s"] == {"median": 13.5, "max": 13.5}
+    assert s["lateral_error_m"]["max"] == 0.002 and s["failures"] == {"1": "HUMAN_ASSIST"}
 
 
 def test_the_path_is_cut_per_mode_on_the_controllers_times():
@@ -395,6 +421,9 @@ def test_the_start_room_dock_is_valid_seen_from_the_start_and_faces_it():
     (["--dock-pose", "4.4,4,0"], "expected the dock's body on free space, found it inside a wall or obstacle"),
     (["--dock-pose", "9.7,4,0"], "expected the dock to face free space"),
     (["--dock-pose", "7.125,9.65,-1.5708", "--no-dock"], "found --no-dock too"),
+    (["--start-pose", "0.1,0.1,0"], "--start-pose 0.1,0.1,0 on rooms 10000: expected the 0.175 m footprint inside"),
+    (["--start-pose", "4.7,4.125,0"], "expected the robot clear of the dock's body, found it 0.10 m from it"),
+    (["--start-pose", "5,5"], "--start-pose '5,5': expected X,Y,YAW"),
 ])
 def test_bad_arguments_exit_2_with_one_line(argv, message, capsys, tmp_path):
     from mmqn_cli.main import main

@@ -1,0 +1,63 @@
+"""`mmqn dock-trials`: seeded HIL docking attempts from random starts in view of the dock."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from controller.errors import UserInputError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--attempts", type=int, default=20, help="attempts, seeds FIRST_SEED.. (default 20)")
+    parser.add_argument("--first-seed", type=int, default=0, help="the first attempt's seed (default 0)")
+    parser.add_argument("--family", default="rooms", help="map family (default rooms)")
+    parser.add_argument("--map-seed", type=int, default=10_000, help="map seed (default 10000, held out)")
+    parser.add_argument("--duration", type=float, default=60.0, help="sim seconds per attempt (default 60)")
+    parser.add_argument("--model", type=Path, default=None, help="ONNX model (default models/mmqn.onnx)")
+    parser.add_argument("--out", type=Path, default=None, help="write the study's JSON here")
+    parser.add_argument("--keep", type=Path, default=None, help="keep each attempt's logs and summary under here")
+
+
+def main(args: argparse.Namespace) -> int:
+    from hil_sim.maps import SEED_MAX, MapFamily
+
+    families = [f.value for f in MapFamily]
+    if args.family not in families:
+        raise UserInputError(f"--family {args.family!r}: expected one of {', '.join(families)}")
+    if not 0 <= args.map_seed <= SEED_MAX:
+        raise UserInputError(f"--map-seed {args.map_seed}: expected an integer in [0, {SEED_MAX}]")
+    if not 1 <= args.attempts <= 1000:
+        raise UserInputError(f"--attempts {args.attempts}: expected an integer in [1, 1000]")
+    if args.first_seed < 0:
+        raise UserInputError(f"--first-seed {args.first_seed}: expected an integer >= 0")
+    if not 5.0 <= args.duration <= 3600.0:
+        raise UserInputError(f"--duration {args.duration:g}: expected simulated seconds in [5, 3600]")
+    from hil_sim.hil_launch import REPO_MODEL
+
+    model = args.model or REPO_MODEL
+    if not model.is_file():
+        raise UserInputError(f"--model {model}: expected an ONNX model file, found none")
+    from hil_sim.hil_record import check_writable
+
+    out = None if args.out is None else check_writable(args.out, "--out")
+    from hil_sim.dock_trials import TrialConfig, run_trials
+
+    cfg = TrialConfig(attempts=args.attempts, family=args.family, map_seed=args.map_seed,
+                      first_seed=args.first_seed, duration_s=args.duration, model=model)
+
+    def report(a: dict) -> None:
+        detail = (f"{a['seconds']:5.1f} s, lateral {a['lateral_m'] * 1000:+5.1f} mm, heading {a['heading_deg']:+5.1f} deg"
+                  if a["docked"] else f"not docked (ended in {a['final_mode']})")
+        print(f"attempt {a['seed']:3d} from {a['start']}: {detail}, {a['docking_entries']} docking "
+              f"entr{'y' if a['docking_entries'] == 1 else 'ies'}, {a['collisions']} collisions", flush=True)
+
+    result = run_trials(cfg, args.keep, report)
+    print(json.dumps(result["summary"], indent=2))
+    if out is not None:
+        from hil_sim.hil_summary import write_json
+
+        write_json(out, result)
+        print(f"wrote {out}")
+    return 0

@@ -20,6 +20,10 @@ class RewardConfig:
     # exclusive): (0, 80) is the whole view; (20, 60), the centre IR's section, is "ahead"
     # (docs/reward.md: the paper does not say in which direction "closer than 0.5 m" is).
     proximity_columns: tuple[int, int] = (0, 80)
+    # Outside proximity_columns, closer than this is penalised too (0: never). 0.35 m at the
+    # view's edge (29 deg off axis) is a 0.17 m lateral offset: the body's radius, so what
+    # driving on would clip.
+    side_distance: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("obstacle_penalty", "collision_penalty", "turn_penalty"):
@@ -37,15 +41,24 @@ class RewardConfig:
                 and 0 <= c[0] < c[1]):
             raise ValueError(f"RewardConfig.proximity_columns = {c!r}: expected two column indices (start, end), "
                              "0 <= start < end")
+        if not (np.isfinite(self.side_distance) and 0.0 <= self.side_distance <= self.obstacle_distance):
+            raise ValueError(f"RewardConfig.side_distance = {self.side_distance!r}: expected metres in "
+                             f"[0, obstacle_distance = {self.obstacle_distance}]")
 
 
 def nearest_obstacle(ranges: np.ndarray, cfg: RewardConfig) -> float:
-    """The reward's distance: the nearest fused range over cfg.proximity_columns."""
+    """The distance reward() compares with obstacle_distance: the nearest fused range over
+    cfg.proximity_columns and, with a side_distance, the other columns' ranges scaled by
+    obstacle_distance / side_distance (so one comparison applies each threshold exactly)."""
     c0, c1 = cfg.proximity_columns
     if c1 > len(ranges):
         raise ValueError(f"RewardConfig.proximity_columns = {cfg.proximity_columns!r}: expected an end <= "
                          f"{len(ranges)}, the perception's columns")
-    return float(ranges[c0:c1].min())
+    nearest = float(ranges[c0:c1].min())
+    if cfg.side_distance > 0.0 and (c0 > 0 or c1 < len(ranges)):
+        side = min(float(ranges[:c0].min(initial=np.inf)), float(ranges[c1:].min(initial=np.inf)))
+        nearest = min(nearest, side * (cfg.obstacle_distance / cfg.side_distance))
+    return nearest
 
 
 def reward(action: int, nearest: float, collision: bool, cfg: RewardConfig) -> float:

@@ -51,3 +51,16 @@ def test_training_config_carries_the_columns_into_the_env():
     assert TrainConfig.from_json(old).proximity_columns == (0, 80)
     with pytest.raises(TrainConfigError, match="proximity_columns"):
         TrainConfig(proximity_columns=(0, 81))
+
+
+def test_a_side_distance_penalises_only_what_the_body_would_clip():
+    cfg = RewardConfig(proximity_columns=(20, 60), side_distance=0.35)
+    assert nearest_obstacle(_ranges(5, 0.4), cfg) >= cfg.obstacle_distance         # 0.4 m at the side: fine
+    assert nearest_obstacle(_ranges(75, 0.3), cfg) < cfg.obstacle_distance          # 0.3 m at the side: too close
+    assert nearest_obstacle(_ranges(75, 0.3), cfg) == pytest.approx(0.3 * 0.5 / 0.35)
+    assert nearest_obstacle(_ranges(30, 0.45), cfg) == pytest.approx(0.45)          # ahead: the paper's 0.5 m
+    whole = RewardConfig(side_distance=0.35)                                        # no side columns: no change
+    assert nearest_obstacle(_ranges(5, 0.4), whole) == pytest.approx(0.4)
+    for bad in (-0.1, 0.6, float("nan")):
+        with pytest.raises(ValueError, match="side_distance"):
+            RewardConfig(side_distance=bad)

@@ -45,6 +45,7 @@ class TrainConfig:
     n_step: int = 1                        # rewards summed over n steps before bootstrapping
     turn_commitment: bool = True           # as the controller drives (controller.policy.commit_turn)
     proximity_columns: tuple[int, ...] = (0, 80)   # the reward's "closer than 0.5 m" looks here (reward.py)
+    side_distance: float = 0.0             # and outside them, closer than this is penalised (0: never)
     grad_clip: float = 10.0
     # the world
     families: tuple[str, ...] = ALL_FAMILIES
@@ -83,12 +84,15 @@ class TrainConfig:
         c = self.proximity_columns
         if not (len(c) == 2 and all(isinstance(v, int) for v in c) and 0 <= c[0] < c[1] <= PerceptionConfig().columns):
             fail("proximity_columns", f"two column indices START END, 0 <= START < END <= {PerceptionConfig().columns}")
+        if not (math.isfinite(self.side_distance) and 0.0 <= self.side_distance <= RewardConfig().obstacle_distance):
+            fail("side_distance", f"metres in [0, {RewardConfig().obstacle_distance}]")
         if not self.families or any(f not in ALL_FAMILIES for f in self.families):
             fail("families", f"a non-empty subset of {list(ALL_FAMILIES)}")
 
     @property
     def reward(self) -> RewardConfig:
-        return RewardConfig(proximity_columns=(int(self.proximity_columns[0]), int(self.proximity_columns[1])))
+        return RewardConfig(proximity_columns=(int(self.proximity_columns[0]), int(self.proximity_columns[1])),
+                            side_distance=float(self.side_distance))
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)

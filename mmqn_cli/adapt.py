@@ -17,6 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="held-out map indices (map seed 10000 + index; family rotates)")
     parser.add_argument("--window", type=int, default=500, help="steps per point of the curve")
     parser.add_argument("--boxes", type=int, default=8, help="movable boxes in the map")
+    parser.add_argument("--epsilon", type=float, default=0.1,
+                        help="exploration of the frozen_eps and online arms (default 0.1, the paper's)")
     parser.add_argument("--out", type=Path, default=Path("models/adaptation"), help="where the PNG/CSV/JSON go")
 
 
@@ -27,7 +29,7 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         cfg = AdaptConfig(model=str(args.model), steps=args.steps, seeds=tuple(args.seeds), window=args.window,
-                          movable_boxes=args.boxes)
+                          movable_boxes=args.boxes, explore_epsilon=args.epsilon)
     except ValueError as error:
         raise UserInputError(str(error)) from None
     command = "mmqn adapt " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 1 else "mmqn adapt"

@@ -51,6 +51,8 @@ class AdaptConfig:
         if self.steps < 2 * self.window or self.window < 1:
             raise ValueError(f"steps = {self.steps}, window = {self.window}: expected window >= 1 and "
                              "steps >= 2 windows")
+        if not (0.0 <= self.explore_epsilon <= 1.0):
+            raise ValueError(f"epsilon = {self.explore_epsilon!r}: expected a probability in [0, 1]")
         if not self.seeds or any(s < 0 or s >= len(HELDOUT_SEEDS) for s in self.seeds):
             raise ValueError(f"seeds = {self.seeds}: expected indices 0-{len(HELDOUT_SEEDS) - 1} of the held-out maps")
 

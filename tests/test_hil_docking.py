@@ -177,3 +177,40 @@ def test_a_seeded_trial_from_a_start_in_view_docks_aligned(tmp_path):
     assert 0 < attempt["seconds"] < 40 and attempt["collisions"] == 0
     assert abs(attempt["lateral_m"]) < 0.05 and abs(attempt["heading_deg"]) < 10.0   # the contacts' tolerances
     assert result["summary"]["success_rate"] == 1.0
+
+
+def long_run(duration: float, out: Path | None = None) -> dict:
+    """The two-cycle test's set-up for `duration` sim s: cycles completed, dockings, human
+    assists, collisions, the pause checkpoints' step and replay counts, each contact's
+    alignment. `python -m tests.test_hil_docking 3600 models/docking_hil_longrun.json`."""
+    import tempfile
+
+    family, seed = "rooms", 10_001
+    wc = WorldConfig(family=family)
+    placed = start_room_dock(generate_map(family, seed, wc.map), wc.robot.radius)
+    tmp = Path(tempfile.mkdtemp(prefix="mmqn-longrun-"))
+    dock_args = ("--dock-pose", format_pose((placed.x, placed.y, placed.yaw)))
+    with docking_run(tmp, family, seed, duration, ("--battery-start", "0.75", *FAST_BATTERY, *dock_args),
+                     ("-p", "battery_low:=0.7", "-p", "battery_resume:=0.9")) as (_, controller, hil):
+        run = finish(tmp, controller, hil, timeout=max(150.0, duration))
+    path = " ".join(f"{a}>{b}" for a, b, _, _ in run.transitions)
+    paused = [m for m in run.checkpoints if m["runtime"]["reason"] == "learning paused"]
+    result = {"sim_s": run.summary["sim_seconds"], "wall_s": run.summary["wall_seconds"],
+              "cycles": path.count("UNDOCKING>EXPLORING"), "dockings": run.summary["docking"]["dockings"],
+              "charging_entries": path.count("DOCKING>CHARGING"), "human_assist": path.count(">HUMAN_ASSIST"),
+              "collisions": run.summary["collisions"],
+              "near_dock_collisions": sum(math.hypot(p[0] - placed.x, p[1] - placed.y) < 1.0
+                                          for p in run.summary["collision_points"]),
+              "paused_steps": [m["controller"]["steps"] for m in paused],
+              "paused_transitions": [m["online"]["counters"]["transitions"] for m in paused],
+              "contacts": run.summary["docking"]["contacts"], "logs": str(tmp)}
+    if out is not None:
+        out.write_text(json.dumps(result, indent=1))
+    return result
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(json.dumps(long_run(float(sys.argv[1]) if len(sys.argv) > 1 else 3600.0,
+                              Path(sys.argv[2]) if len(sys.argv) > 2 else None)))

@@ -16,19 +16,15 @@ summary JSON, trajectory PNG and MCAP recording (each atomically).
 from __future__ import annotations
 
 import math
-import signal
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from controller.errors import UserInputError
-from hil_sim.config import BatteryConfig, DockConfig, WorldConfig
+from hil_sim.config import WorldConfig
 from hil_sim.coverage import CoverageTracker
 from hil_sim.dock_site import dock_alignment, place_dock
-from hil_sim.fault_schedule import ScheduledFault
 from hil_sim.hil_clock import (
     REAL_RATES,
     ClockMode,
@@ -40,7 +36,8 @@ from hil_sim.hil_clock import (
     to_ns,
     to_s,
 )
-from hil_sim.hil_sensors import DepthFormat, SensorPublisher
+from hil_sim.hil_config import HilConfig, Stop
+from hil_sim.hil_sensors import SensorPublisher
 from hil_sim.hil_summary import (
     RunStats,
     render_run_png,
@@ -51,52 +48,7 @@ from hil_sim.hil_summary import (
 from hil_sim.maps import generate_map, split_of
 from hil_sim.world import World
 
-
-@dataclass(frozen=True)
-class HilConfig:
-    family: str = "rooms"
-    map_seed: int = 10_000                  # held out from training
-    seed: int = 0                           # sensor noise
-    clock: ClockMode = ClockMode.LOCKSTEP
-    duration_s: float = 180.0               # sim seconds
-    depth: DepthFormat = field(default_factory=DepthFormat)
-    rate_scale: float = 1.0                 # sensors at this multiple of their rates
-    faults: tuple[ScheduledFault, ...] = ()
-    fault_specs: tuple[str, ...] = ()
-    record: Path | None = None
-    summary: Path | None = None
-    png: Path | None = None
-    trace: Path | None = None               # CSV of every cmd_vel: sim time, command, pose
-    lockstep_timeout_s: float = 2.0         # wall seconds to wait for the controller's answer
-    driver_timeout_s: float = 0.6           # the Kobuki driver's cmd_vel watchdog
-    start_time_s: float = 1.0               # ROS time 0 means "not set"
-    wait_s: float = 60.0                    # lockstep: wall seconds to wait for a controller to appear
-    controller_node: str = "mmqn_controller"  # whose ~/mode and diagnostics the summary counts
-    battery: BatteryConfig = field(default_factory=BatteryConfig)   # --battery-* (drain, charge, start)
-    # A detector's pose noise (1 cm, 0.01 rad per detection, an AR-tag detector's order); --no-dock: none.
-    dock: DockConfig = field(default_factory=lambda: DockConfig(detect_noise_sigma=0.01))
-    # --dock-pose: the dock stands here (face centre x, y and outward normal yaw, map metres)
-    # instead of the map's site; None = the map's.
-    dock_pose: tuple[float, float, float] | None = None
-    start_pose: tuple[float, float, float] | None = None   # --start-pose; None = the map's start
-
-
 DISCOVERY_SETTLE_S = 1.0
-
-
-class Stop:
-    """SIGINT/SIGTERM set a flag; the loop ends at the next step and writes its outputs."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
-
-    def _handle(self, signum: int, frame: Any) -> None:
-        self.requested = True
-
-    def restore(self) -> None:
-        for s, handler in self._previous.items():
-            signal.signal(s, handler)
 
 
 class HilNode:

@@ -88,7 +88,7 @@ def build_config(args: argparse.Namespace):
     """The HilConfig for these arguments, or a UserInputError naming the bad one."""
     from hil_sim.fault_schedule import parse_faults
     from hil_sim.hil_clock import ClockMode
-    from hil_sim.hil_node import HilConfig
+    from hil_sim.hil_config import HilConfig
     from hil_sim.hil_record import check_writable
     from hil_sim.hil_sensors import DepthFormat
     from hil_sim.maps import SEED_MAX, MapFamily

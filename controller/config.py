@@ -43,7 +43,7 @@ class ControllerConfig:
     # 0.8, not the 0.95: a Li-ion pack charges at constant current to about 80 % and
     # then tapers (constant voltage), so the last 15 % take about as long as the first 60 %;
     # cycling 20-80 % also ages the pack least. docs/docking.md.
-    battery_resume: float = 0.8
+    battery_resume: float = 0.95
     battery_critical: float = 0.1         # SEEKING_DOCK below this calls a human (0 = never)
     future_tolerance_s: float = 0.05      # a stamp this far ahead of `now` is a clock fault, not data
     backoff_s: float = 1.0                # after a bumper contact: reverse this long

@@ -179,7 +179,7 @@ def test_speeds_that_differ_from_the_model_are_refused(forward_model):
 
 @pytest.mark.parametrize("kwargs,needle", [({"memory_frames": 4}, "memory_frames"),
                                            ({"control_rate_hz": -5.0}, "control_rate_hz"),
-                                           ({"battery_low": 0.9}, "battery_low"),
+                                           ({"battery_low": 0.96}, "battery_low"),
                                            ({"safety_stop_distance": float("nan")}, "safety_stop_distance")])
 def test_bad_config_values_are_named(kwargs, needle):
     with pytest.raises(ControllerConfigError, match=needle):

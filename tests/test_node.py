@@ -299,7 +299,7 @@ def test_fixed_parameters_are_refused_only_once_started():
     with pytest.raises(UserInputError, match="memory_frames = 3: expected 5, the value the node started with"):
         check_change("memory_frames", 3, values, started=True)
     with pytest.raises(UserInputError, match="battery_low"):
-        check_change("battery_low", 0.9, values, started=True)
+        check_change("battery_low", 0.96, values, started=True)
     with pytest.raises(UserInputError, match="checkpoint_period_s = 0.0: expected"):
         check_change("checkpoint_period_s", 0.0, values, started=True)
     assert config_from_values(values) == ControllerConfig()

@@ -48,8 +48,13 @@ def main(args: argparse.Namespace) -> int:
                       first_seed=args.first_seed, duration_s=args.duration, model=model)
 
     def report(a: dict) -> None:
-        detail = (f"{a['seconds']:5.1f} s, lateral {a['lateral_m'] * 1000:+5.1f} mm, heading {a['heading_deg']:+5.1f} deg"
-                  if a["docked"] else f"not docked (ended in {a['final_mode']})")
+        if not a["docked"]:
+            detail = f"not docked (ended in {a['final_mode']})"
+        elif a["lateral_m"] is None or a["seconds"] is None:
+            detail = "docked (no contact pose or DOCKING entry recorded)"
+        else:
+            detail = (f"{a['seconds']:5.1f} s, lateral {a['lateral_m'] * 1000:+5.1f} mm, "
+                      f"heading {a['heading_deg']:+5.1f} deg")
         print(f"attempt {a['seed']:3d} from {a['start']}: {detail}, {a['docking_entries']} docking "
               f"entr{'y' if a['docking_entries'] == 1 else 'ies'}, {a['collisions']} collisions", flush=True)
 

@@ -431,3 +431,20 @@ def test_bad_arguments_exit_2_with_one_line(argv, message, capsys, tmp_path):
     assert main(["hil", *argv]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--family", "castle"], "--family 'castle': expected one of rooms"),
+    (["--attempts", "0"], "--attempts 0: expected an integer in [1, 1000]"),
+    (["--duration", "1"], "--duration 1: expected simulated seconds in [5, 3600]"),
+    (["--map-seed", "-1"], "--map-seed -1: expected an integer in [0,"),
+    (["--first-seed", "-2"], "--first-seed -2: expected an integer >= 0"),
+    (["--model", "/nonexistent/m.onnx"], "--model /nonexistent/m.onnx: expected an ONNX model file, found none"),
+    (["--out", "/nonexistent/dir/t.json"], "--out /nonexistent/dir/t.json: directory"),
+])
+def test_dock_trials_bad_arguments_exit_2_with_one_line(argv, message, capsys):
+    from mmqn_cli.main import main
+
+    assert main(["dock-trials", *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and err.count("\n") == 1

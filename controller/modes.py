@@ -89,7 +89,7 @@ LISTENS: dict[Mode, tuple[Trigger, ...]] = {
 @dataclass(frozen=True)
 class ModeConfig:
     battery_low: float = 0.2
-    battery_resume: float = 0.8
+    battery_resume: float = 0.95
     battery_critical: float = 0.1     # below it, SEEKING_DOCK calls a human; 0 = never
     battery_timeout_s: float = 5.0
     seek_timeout_s: float = 600.0

@@ -36,9 +36,9 @@ def test_full_battery_cycle():
         inputs(3.0, battery=0.15, dock=True),         # dock seen -> docking
         inputs(4.0, battery=0.15, dock=True, charging=True),   # contacts -> charging
         inputs(100.0, battery=0.5, charging=True),
-        inputs(200.0, battery=0.85, charging=True),   # resume wins over a charging flag still set
-        inputs(201.0, battery=0.85),
-        inputs(203.5, battery=0.85),                  # backed off -> exploring
+        inputs(200.0, battery=0.96, charging=True),   # resume wins over a charging flag still set
+        inputs(201.0, battery=0.96),
+        inputs(203.5, battery=0.96),                  # backed off -> exploring
     )
     assert [t.target for t in tr] == [Mode.LOW_BATTERY, Mode.SEEKING_DOCK, Mode.DOCKING, Mode.CHARGING,
                                       Mode.UNDOCKING, Mode.EXPLORING]
@@ -139,7 +139,7 @@ def test_spent_docking_attempts_call_a_human_and_the_held_estimate_is_not_a_loss
 
 def test_a_human_swapping_the_pack_resumes_exploring_with_learning():
     s = initial_mode_state(0.0, mode=Mode.HUMAN_ASSIST)
-    s, _, ev = run(s, inputs(1.0, battery=0.15), inputs(2.0, battery=0.9))
+    s, _, ev = run(s, inputs(1.0, battery=0.15), inputs(2.0, battery=0.97))
     assert s.mode is Mode.EXPLORING and ev == [Event.RESUME_LEARNING]
 
 

@@ -145,15 +145,9 @@ def main(args: argparse.Namespace) -> int:
         private_domain,
         ros_environment,
     )
-    from hil_sim.maps import MapFamily
+    from mmqn_cli.hil import check_map_options
 
-    families = [f.value for f in MapFamily]
-    if args.family not in families:
-        raise UserInputError(f"--family {args.family!r}: expected one of {', '.join(families)}")
-    from hil_sim.maps import SEED_MAX
-
-    if not 0 <= args.map_seed <= SEED_MAX:
-        raise UserInputError(f"--map-seed {args.map_seed}: expected an integer in [0, {SEED_MAX}]")
+    check_map_options(args.family, args.map_seed)
     if not args.duration > 0 or args.duration > 3600:
         raise UserInputError(f"--duration {args.duration:g}: expected simulated seconds in (0, 3600]")
     out = check_output_dir(args.out)

@@ -21,13 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from hil_sim.maps import SEED_MAX, MapFamily
+    from mmqn_cli.hil import check_map_options
 
-    families = [f.value for f in MapFamily]
-    if args.family not in families:
-        raise UserInputError(f"--family {args.family!r}: expected one of {', '.join(families)}")
-    if not 0 <= args.map_seed <= SEED_MAX:
-        raise UserInputError(f"--map-seed {args.map_seed}: expected an integer in [0, {SEED_MAX}]")
+    check_map_options(args.family, args.map_seed)
     if not 1 <= args.attempts <= 1000:
         raise UserInputError(f"--attempts {args.attempts}: expected an integer in [1, 1000]")
     if args.first_seed < 0:

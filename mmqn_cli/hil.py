@@ -84,6 +84,17 @@ def _positive(option: str, value: float) -> float:
     return value
 
 
+def check_map_options(family: str, map_seed: int) -> None:
+    """--family and --map-seed, as every command that runs a map takes them."""
+    from hil_sim.maps import SEED_MAX, MapFamily
+
+    families = [f.value for f in MapFamily]
+    if family not in families:
+        raise UserInputError(f"--family {family!r}: expected one of {', '.join(families)}")
+    if not 0 <= map_seed <= SEED_MAX:
+        raise UserInputError(f"--map-seed {map_seed}: expected an integer in [0, {SEED_MAX}]")
+
+
 def build_config(args: argparse.Namespace):
     """The HilConfig for these arguments, or a UserInputError naming the bad one."""
     from hil_sim.fault_schedule import parse_faults
@@ -91,13 +102,8 @@ def build_config(args: argparse.Namespace):
     from hil_sim.hil_config import HilConfig
     from hil_sim.hil_record import check_writable
     from hil_sim.hil_sensors import DepthFormat
-    from hil_sim.maps import SEED_MAX, MapFamily
 
-    families = [f.value for f in MapFamily]
-    if args.family not in families:
-        raise UserInputError(f"--family {args.family!r}: expected one of {', '.join(families)}")
-    if not 0 <= args.map_seed <= SEED_MAX:
-        raise UserInputError(f"--map-seed {args.map_seed}: expected an integer in [0, {SEED_MAX}]")
+    check_map_options(args.family, args.map_seed)
     if args.seed < 0:
         raise UserInputError(f"--seed {args.seed}: expected an integer >= 0")
     clocks = [c.value for c in ClockMode]
@@ -122,8 +128,7 @@ def build_config(args: argparse.Namespace):
         raise UserInputError(f"--controller-node {args.controller_node!r}: expected a ROS node name")
     faults = parse_faults(args.fault)
     battery, dock = _battery_and_dock(args)
-    dock_pose = _dock_pose(args)
-    start_pose = _start_pose(args, dock_pose)
+    dock_pose, start_pose = _poses(args)
     outputs = {}
     for option, path in (("--record", args.record), ("--summary", args.summary), ("--png", args.png),
                          ("--trace", args.trace)):
@@ -155,41 +160,33 @@ def parse_pose(option: str, text: str) -> tuple[float, float, float]:
     return pose
 
 
-def _dock_pose(args: argparse.Namespace) -> tuple[float, float, float] | None:
-    """The --dock-pose, checked against the map (generated here: a few ms, no world, no ROS)."""
-    if args.dock_pose is None:
-        return None
-    if args.no_dock:
+Pose = tuple[float, float, float]
+
+
+def _poses(args: argparse.Namespace) -> tuple[Pose | None, Pose | None]:
+    """--dock-pose and --start-pose, checked against the map (generated once, only when one
+    is given: a few ms, no world, no ROS); the start also against the placed dock."""
+    if args.dock_pose is not None and args.no_dock:
         raise UserInputError(f"--dock-pose {args.dock_pose}: expected a dock to place, found --no-dock too "
                              "(give one or the other)")
-    from hil_sim.config import WorldConfig
-    from hil_sim.dock_site import place_dock
-    from hil_sim.maps import generate_map
-
-    pose = parse_pose("--dock-pose", args.dock_pose)
-    wc = WorldConfig(family=args.family)
-    place_dock(generate_map(args.family, args.map_seed, wc.map), pose, wc.robot.radius)
-    return pose
-
-
-def _start_pose(args: argparse.Namespace, dock_pose: tuple[float, float, float] | None
-                ) -> tuple[float, float, float] | None:
-    """The --start-pose, checked against the map and its dock (the placed one, if any)."""
-    if args.start_pose is None:
-        return None
+    if args.dock_pose is None and args.start_pose is None:
+        return None, None
     from hil_sim.config import WorldConfig
     from hil_sim.dock_site import place_dock, start_problem
     from hil_sim.maps import generate_map
 
-    pose = parse_pose("--start-pose", args.start_pose)
     wc = WorldConfig(family=args.family)
     grid = generate_map(args.family, args.map_seed, wc.map)
-    if dock_pose is not None:
+    dock_pose = start_pose = None
+    if args.dock_pose is not None:
+        dock_pose = parse_pose("--dock-pose", args.dock_pose)
         grid = place_dock(grid, dock_pose, wc.robot.radius)
-    problem = start_problem(grid, pose, wc.robot.radius)
-    if problem is not None:
-        raise UserInputError(f"--start-pose {args.start_pose} on {args.family} {args.map_seed}: {problem}")
-    return pose
+    if args.start_pose is not None:
+        start_pose = parse_pose("--start-pose", args.start_pose)
+        problem = start_problem(grid, start_pose, wc.robot.radius)
+        if problem is not None:
+            raise UserInputError(f"--start-pose {args.start_pose} on {args.family} {args.map_seed}: {problem}")
+    return dock_pose, start_pose
 
 
 def _battery_and_dock(args: argparse.Namespace):

@@ -1,5 +1,6 @@
 """The HIL stand-in's pure parts: clock, lockstep gate, driver watchdog, rates, fault
-schedule, depth upsampling, MCAP recording, summary, PNG and the CLI's argument checks."""
+schedule, depth upsampling, MCAP recording, summary and PNG (dock placement and the CLIs'
+argument checks: tests/test_hil_options.py)."""
 
 from __future__ import annotations
 
@@ -296,27 +297,6 @@ def test_docking_tally_counts_distinct_contacts_time_on_them_and_the_battery_ran
                                             {"t": 7.9, "lateral_m": 0.0021, "heading_deg": -1.5}]}
 
 
-def test_dock_alignment_and_trial_outcome():
-    from hil_sim.dock_site import dock_alignment
-    from hil_sim.dock_trials import outcome, summarise
-    from hil_sim.maps import DockSite
-
-    dock = DockSite(1.0, 2.0, math.pi / 2)                  # facing +y: docked, the robot faces -y
-    lateral, heading = dock_alignment((0.99, 2.2, -math.pi / 2 + math.radians(3)), dock)
-    assert lateral == pytest.approx(0.01) and heading == pytest.approx(3.0)
-    summary = {"mode_transitions": [{"t": 1.0, "to": "LOW_BATTERY"}, {"t": 1.2, "to": "SEEKING_DOCK"},
-                                    {"t": 2.0, "to": "DOCKING"}, {"t": 15.5, "to": "CHARGING"}],
-               "docking": {"contacts": [{"t": 15.3, "lateral_m": -0.002, "heading_deg": 1.1}]}, "collisions": 0}
-    done = outcome(summary)
-    assert done == {"docked": True, "seconds": 13.5, "lateral_m": -0.002, "heading_deg": 1.1, "docking_entries": 1,
-                    "collisions": 0, "final_mode": "CHARGING"}
-    failed = outcome({"mode_transitions": [{"t": 2.0, "to": "DOCKING"}, {"t": 90.0, "to": "HUMAN_ASSIST"}]})
-    assert not failed["docked"] and failed["seconds"] is None and failed["final_mode"] == "HUMAN_ASSIST"
-    s = summarise([{"seed": 0, **done}, {"seed": 1, **failed}])
-    assert s["success_rate"] == 0.5 and s["time_to_dock_s"] == {"median": 13.5, "max": 13.5}
-    assert s["lateral_error_m"]["max"] == 0.002 and s["failures"] == {"1": "HUMAN_ASSIST"}
-
-
 def test_the_path_is_cut_per_mode_on_the_controllers_times():
     stats = RunStats()
     for k in range(10):
@@ -351,100 +331,3 @@ def test_png_draws_the_dock_and_a_colour_per_mode(tmp_path: Path):
                    modes=modes, dock_present=False)
     for name in ("modes.png", "absent.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
-# -- dock placement (--dock-pose, the demo's start-room dock) -------------------------------------
-
-
-def test_dock_site_checks_say_what_is_wrong():
-    from hil_sim.dock_site import dock_site_problem
-    from hil_sim.maps import DockSite
-    from tests.worlds import box_room
-
-    grid = box_room()          # 6 x 4 m, one-cell walls, start (3, 2)
-    assert dock_site_problem(grid, grid.dock, 0.175, grid.start) is None
-    cases = {
-        DockSite(6.5, 2.0, math.pi): "inside the 6 x 4 m map",
-        DockSite(0.2, 2.0, 0.0): "on free space, found it inside a wall",
-        DockSite(0.35, 2.0, math.pi): "to face free space",
-        DockSite(3.2, 2.0, 0.0): "clear of the robot's start",
-        DockSite(3.0, 1.0, math.nan): "finite numbers",
-    }
-    for dock, message in cases.items():
-        problem = dock_site_problem(grid, dock, 0.175, grid.start)
-        assert problem is not None and message in problem and problem.startswith("expected"), (dock, problem)
-
-
-def test_the_start_room_dock_is_valid_seen_from_the_start_and_faces_it():
-    from hil_sim.dock_site import (
-        dock_site_problem,
-        in_line_of_sight,
-        place_dock,
-        start_room_dock,
-    )
-    from hil_sim.maps import generate_map
-    from hil_sim.world import wrap_angle
-    from tests.worlds import box_room
-
-    grid = generate_map("rooms", 10_000)
-    dock = start_room_dock(grid, 0.175)
-    assert dock is not None and dock_site_problem(grid, dock, 0.175, grid.start) is None
-    docked = (dock.x + 0.175 * math.cos(dock.yaw), dock.y + 0.175 * math.sin(dock.yaw))
-    assert in_line_of_sight(grid, grid.start[:2], docked)
-    assert 2.0 <= math.dist(grid.start[:2], docked) <= 6.0
-    to_start = math.atan2(grid.start[1] - docked[1], grid.start[0] - docked[0])
-    assert abs(wrap_angle(to_start - dock.yaw)) < math.radians(5)      # met head-on from the start
-    moved = place_dock(grid, (dock.x, dock.y, dock.yaw), 0.175)
-    assert moved.dock == dock and moved.start == grid.start and np.array_equal(moved.occupancy, grid.occupancy)
-    # the box room: start (3, 2) in a 6 x 4 m room; the west and east walls face it squarely, 2.5 m off
-    room = box_room()
-    square = start_room_dock(room, 0.175)
-    assert square is not None and abs(square.y - 2.0) < 0.2 and min(square.x, room.width_m - square.x) < 0.5
-    assert start_room_dock(room, 0.175, near=(5.0, 6.0)) is None        # nothing that far in a 6 x 4 m room
-
-
-# -- CLI argument checks ------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("argv, message", [
-    (["--family", "castle"], "--family 'castle': expected one of rooms"),
-    (["--duration", "-5"], "--duration -5: expected a number of seconds > 0"),
-    (["--fault", "depth:dropout"], "--fault 'depth:dropout'"),
-    (["--depth-size", "640by480"], "--depth-size '640by480': expected WIDTHxHEIGHT"),
-    (["--depth-size", "40x30"], "found 40 x 30"),
-    (["--clock", "fast"], "--clock 'fast': expected one of lockstep, realtime"),
-    (["--summary", "/nonexistent/dir/s.json"], "--summary /nonexistent/dir/s.json: directory"),
-    (["--dock-pose", "4.6,8.75"], "--dock-pose '4.6,8.75': expected X,Y,YAW (three numbers"),
-    (["--dock-pose", "4.6,north,0"], "found 3 field(s) not all numbers"),
-    (["--dock-pose", "4.6,8.75,inf"], "--dock-pose '4.6,8.75,inf': expected finite numbers, found NaN or Inf"),
-    (["--dock-pose", "12,3,0"], "--dock-pose 12,3,0 on rooms 10000: expected the dock's 0.3 x 0.1 m body inside"),
-    (["--dock-pose", "4.4,4,0"], "expected the dock's body on free space, found it inside a wall or obstacle"),
-    (["--dock-pose", "9.7,4,0"], "expected the dock to face free space"),
-    (["--dock-pose", "7.125,9.65,-1.5708", "--no-dock"], "found --no-dock too"),
-    (["--start-pose", "0.1,0.1,0"], "--start-pose 0.1,0.1,0 on rooms 10000: expected the 0.175 m footprint inside"),
-    (["--start-pose", "4.7,4.125,0"], "expected the robot clear of the dock's body, found it 0.10 m from it"),
-    (["--start-pose", "5,5"], "--start-pose '5,5': expected X,Y,YAW"),
-])
-def test_bad_arguments_exit_2_with_one_line(argv, message, capsys, tmp_path):
-    from mmqn_cli.main import main
-
-    assert main(["hil", *argv]) == 2
-    err = capsys.readouterr().err
-    assert message in err and "Traceback" not in err and err.count("\n") == 1
-
-
-@pytest.mark.parametrize("argv, message", [
-    (["--family", "castle"], "--family 'castle': expected one of rooms"),
-    (["--attempts", "0"], "--attempts 0: expected an integer in [1, 1000]"),
-    (["--duration", "1"], "--duration 1: expected simulated seconds in [5, 3600]"),
-    (["--map-seed", "-1"], "--map-seed -1: expected an integer in [0,"),
-    (["--first-seed", "-2"], "--first-seed -2: expected an integer >= 0"),
-    (["--model", "/nonexistent/m.onnx"], "--model /nonexistent/m.onnx: expected an ONNX model file, found none"),
-    (["--out", "/nonexistent/dir/t.json"], "--out /nonexistent/dir/t.json: directory"),
-])
-def test_dock_trials_bad_arguments_exit_2_with_one_line(argv, message, capsys):
-    from mmqn_cli.main import main
-
-    assert main(["dock-trials", *argv]) == 2
-    err = capsys.readouterr().err
-    assert message in err and "Traceback" not in err and err.count("\n") == 1

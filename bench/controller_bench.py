@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -109,13 +108,7 @@ def _jitter_floor(target_s: float, n: int, between: Callable[[], object]) -> np.
     def work() -> None:
         for _ in range(reps):
             unit()
-    out = np.empty(n)
-    for k in range(n):
-        between()
-        t0 = time.perf_counter()
-        work()
-        out[k] = time.perf_counter() - t0
-    return out
+    return timings(work, n, warmup=0, between=between)
 
 
 def _filterpy_step(frame_band: np.ndarray):

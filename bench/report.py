@@ -35,12 +35,15 @@ def result(name: str, value: float, unit: str, baseline: str, baseline_value: fl
     return Result(name, float(value), unit, baseline, float(baseline_value), float(ratio), budget, ok)
 
 
-def timings(fn: Callable[[], object], repeats: int, warmup: int = 3) -> np.ndarray:
-    """Seconds per call, one sample per call."""
+def timings(fn: Callable[[], object], repeats: int, warmup: int = 3,
+            between: Callable[[], object] | None = None) -> np.ndarray:
+    """Seconds per call, one sample per call; `between()`, if given, runs untimed before each."""
     for _ in range(warmup):
         fn()
     out = np.empty(repeats)
     for k in range(repeats):
+        if between is not None:
+            between()
         t0 = time.perf_counter()
         fn()
         out[k] = time.perf_counter() - t0

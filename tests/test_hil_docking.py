@@ -29,7 +29,7 @@ from hil_sim.config import WorldConfig
 from hil_sim.dock_site import format_pose, start_room_dock
 from hil_sim.hil_launch import REPO_MODEL, Process, mmqn_command, ros_environment
 from hil_sim.hil_summary import read_trace
-from hil_sim.maps import generate_map
+from hil_sim.maps import DockSite, generate_map
 from tests.ros_helpers import ros_side, unique_domain_id
 
 pytestmark = [pytest.mark.hil, pytest.mark.timeout(240)]
@@ -99,18 +99,24 @@ def finish(tmp: Path, controller: Process, hil: Process, timeout: float = 150.0,
     return Run(summary, TRANSITION.findall(log), checkpoints, log, tmp)
 
 
-def test_two_full_cycles_with_learning_continuous_across_charges(tmp_path):
-    """The cycle and the learning state's continuity, not the search: the dock stands in the
-    start room (as in `make demo`), since finding a dock rooms away is the learned policy's
-    weak point (docs/docking.md) and would make this test about the seeker."""
+def start_room_cycles(tmp: Path, duration: float, timeout: float = 150.0) -> tuple[Run, DockSite]:
+    """rooms 10001 with its dock in the start room, the fast battery, low 0.7 and resume 0.9,
+    learning on, for `duration` sim s: the cycle test's run (and the long run's)."""
     family, seed = "rooms", 10_001
     wc = WorldConfig(family=family)
     placed = start_room_dock(generate_map(family, seed, wc.map), wc.robot.radius)
     assert placed is not None, "no wall in the start room takes a dock"
     dock_args = ("--dock-pose", format_pose((placed.x, placed.y, placed.yaw)))
-    with docking_run(tmp_path, family, seed, 1200, ("--battery-start", "0.75", *FAST_BATTERY, *dock_args),
+    with docking_run(tmp, family, seed, duration, ("--battery-start", "0.75", *FAST_BATTERY, *dock_args),
                      ("-p", "battery_low:=0.7", "-p", "battery_resume:=0.9")) as (_, controller, hil):
-        run = finish(tmp_path, controller, hil)
+        return finish(tmp, controller, hil, timeout), placed
+
+
+def test_two_full_cycles_with_learning_continuous_across_charges(tmp_path):
+    """The cycle and the learning state's continuity, not the search: the dock stands in the
+    start room (as in `make demo`), since finding a dock rooms away is the learned policy's
+    weak point (docs/docking.md) and would make this test about the seeker."""
+    run, placed = start_room_cycles(tmp_path, 1200)
     path = [(a, b) for a, b, _, _ in run.transitions]
     cycle = [("EXPLORING", "LOW_BATTERY"), ("LOW_BATTERY", "SEEKING_DOCK"), ("SEEKING_DOCK", "DOCKING"),
              ("DOCKING", "CHARGING"), ("CHARGING", "UNDOCKING"), ("UNDOCKING", "EXPLORING")]
@@ -185,14 +191,8 @@ def long_run(duration: float, out: Path | None = None) -> dict:
     alignment. `python -m tests.test_hil_docking 3600 models/docking_hil_longrun.json`."""
     import tempfile
 
-    family, seed = "rooms", 10_001
-    wc = WorldConfig(family=family)
-    placed = start_room_dock(generate_map(family, seed, wc.map), wc.robot.radius)
     tmp = Path(tempfile.mkdtemp(prefix="mmqn-longrun-"))
-    dock_args = ("--dock-pose", format_pose((placed.x, placed.y, placed.yaw)))
-    with docking_run(tmp, family, seed, duration, ("--battery-start", "0.75", *FAST_BATTERY, *dock_args),
-                     ("-p", "battery_low:=0.7", "-p", "battery_resume:=0.9")) as (_, controller, hil):
-        run = finish(tmp, controller, hil, timeout=max(150.0, duration))
+    run, placed = start_room_cycles(tmp, duration, timeout=max(150.0, duration))
     path = " ".join(f"{a}>{b}" for a, b, _, _ in run.transitions)
     paused = [m for m in run.checkpoints if m["runtime"]["reason"] == "learning paused"]
     result = {"sim_s": run.summary["sim_seconds"], "wall_s": run.summary["wall_seconds"],

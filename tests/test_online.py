@@ -164,10 +164,16 @@ def test_performance_watch_keeps_a_model_that_holds_up():
     assert watch.verdict()[0] == "keep" and not watch.on_trial
 
 
+def start_with_store(model, world: ToyWorld, directory) -> tuple[OnlineRuntime, object]:
+    """A learning runtime (SMALL) on `world` whose checkpoints go to `directory`."""
+    runtime, controller = start(model, world, seed=0, online=SMALL)
+    runtime.store = CheckpointStore(directory, runtime.core.base.model_id, CONFIG.memory_frames)
+    return runtime, controller
+
+
 def test_pause_saves_a_checkpoint_and_driving_goes_on(model, tmp_path):
     world = ToyWorld(5)
-    runtime, controller = start(model, world, seed=0, online=SMALL)
-    runtime.store = CheckpointStore(tmp_path, runtime.core.base.model_id, CONFIG.memory_frames)
+    runtime, controller = start_with_store(model, world, tmp_path)
     run(runtime, world, 30)
     controller.learning = False            # ~/pause_learning
     commands = run(runtime, world, 5, pauses=None)
@@ -206,8 +212,7 @@ def test_unwritable_directory_and_full_disk_keep_the_robot_driving(model, tmp_pa
 
 def test_checkpoints_of_another_memory_size_or_model_are_skipped(model, tmp_path):
     world = ToyWorld(7)
-    runtime, _ = start(model, world, seed=0, online=SMALL)
-    runtime.store = CheckpointStore(tmp_path, runtime.core.base.model_id, CONFIG.memory_frames)
+    runtime, _ = start_with_store(model, world, tmp_path)
     run(runtime, world, 10)
     runtime.request_checkpoint("test").result()
     other = OnlineRuntime(SMALL, CONFIG, runtime.core.base, runtime._initial_weights,
@@ -219,8 +224,7 @@ def test_checkpoints_of_another_memory_size_or_model_are_skipped(model, tmp_path
 
 def test_a_real_restart_restores_learning_state_and_starts_a_new_episode(model, tmp_path):
     world = ToyWorld(8)
-    runtime, controller = start(model, world, seed=0, online=SMALL)
-    runtime.store = CheckpointStore(tmp_path, runtime.core.base.model_id, CONFIG.memory_frames)
+    runtime, controller = start_with_store(model, world, tmp_path)
     run(runtime, world, 100)
     runtime.request_checkpoint("test").result()
     fresh, fresh_controller = start(model, world, seed=99, online=SMALL)
@@ -238,8 +242,7 @@ def test_a_real_restart_restores_learning_state_and_starts_a_new_episode(model, 
 
 def test_a_checkpoint_that_does_not_fit_is_not_restored(model, tmp_path):
     world = ToyWorld(9)
-    runtime, _ = start(model, world, seed=0, online=SMALL)
-    runtime.store = CheckpointStore(tmp_path, runtime.core.base.model_id, CONFIG.memory_frames)
+    runtime, _ = start_with_store(model, world, tmp_path)
     run(runtime, world, 20)
     runtime.request_checkpoint("test").result()
     smaller = OnlineConfig(replay_size=500, learning_starts=40)

@@ -24,6 +24,10 @@ class RewardConfig:
     # view's edge (29 deg off axis) is a 0.17 m lateral offset: the body's radius, so what
     # driving on would clip.
     side_distance: float = 0.0
+    # Per map cell (0.25 m) the footprint touches for the first time in the episode (0: the
+    # paper's reward). Simulation only: the robot keeps no map, so online learning on the robot
+    # runs with 0 whatever the model was trained with (docs/reward.md).
+    new_cell_reward: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("obstacle_penalty", "collision_penalty", "turn_penalty"):
@@ -36,6 +40,8 @@ class RewardConfig:
             raise ValueError(
                 f"RewardConfig.obstacle_distance = {self.obstacle_distance!r}: expected a finite number > 0"
             )
+        if not (np.isfinite(self.new_cell_reward) and self.new_cell_reward >= 0):
+            raise ValueError(f"RewardConfig.new_cell_reward = {self.new_cell_reward!r}: expected a finite number >= 0")
         c = self.proximity_columns
         if not (isinstance(c, tuple) and len(c) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in c)
                 and 0 <= c[0] < c[1]):
@@ -61,12 +67,14 @@ def nearest_obstacle(ranges: np.ndarray, cfg: RewardConfig) -> float:
     return nearest
 
 
-def reward(action: int, nearest: float, collision: bool, cfg: RewardConfig) -> float:
-    """Reward for taking `action` and arriving where the nearest fused range is `nearest` m."""
+def reward(action: int, nearest: float, collision: bool, cfg: RewardConfig, new_cells: int = 0) -> float:
+    """Reward for taking `action` and arriving where the nearest fused range is `nearest` m,
+    the footprint touching `new_cells` map cells for the first time (a contact earns none)."""
     if collision:
         return cfg.collision_penalty
+    novelty = cfg.new_cell_reward * new_cells
     if nearest < cfg.obstacle_distance:
-        return cfg.obstacle_penalty
+        return cfg.obstacle_penalty + novelty
     if action == FORWARD:
-        return cfg.forward_reward
-    return cfg.turn_penalty
+        return cfg.forward_reward + novelty
+    return cfg.turn_penalty + novelty

@@ -19,9 +19,12 @@ class CoverageTracker:
         self.seen = np.zeros(grid.occupancy.shape, dtype=bool)
         self._reachable_count = max(int(grid.reachable.sum()), 1)
 
-    def visit(self, x: float, y: float) -> None:
+    def visit(self, x: float, y: float) -> int:
+        """Mark the footprint's cells visited; how many were not before."""
         rows, cols = footprint_cells(self.grid, x, y, self.radius)
+        new = int(np.count_nonzero(~self.visited[rows, cols]))
         self.visited[rows, cols] = True
+        return new
 
     def see(self, depth: np.ndarray, pose: tuple[float, float, float], camera: CameraConfig,
             band_rows: tuple[float, float] = (40 / 60, 1.0)) -> None:

@@ -142,7 +142,7 @@ class ExplorationEnv(gym.Env):
             self.world.move_obstacles(self._rng)
         obs, fresh, perception = self._sense()
         nearest = nearest_obstacle(perception.ranges, self.config.reward)
-        r = reward(action, nearest, outcome.in_contact, self.config.reward)
+        r = reward(action, nearest, outcome.in_contact, self.config.reward, self._new_cells)
         terminated = bool(outcome.in_contact and self.config.terminate_on_collision)
         truncated = self._steps >= self.config.max_episode_steps
         info = self._info(fresh, collision=outcome.new_collision, in_contact=outcome.in_contact,
@@ -206,7 +206,7 @@ class ExplorationEnv(gym.Env):
         perception = perceive(depth, ir, self.config.perception)
         x, y, yaw = self.world.pose()
         self._trajectory.append((x, y, yaw))
-        self._coverage.visit(x, y)
+        self._new_cells = self._coverage.visit(x, y)
         self._coverage.see(depth, (x, y, yaw), self.config.world.camera)
         obs = {
             "depth": np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32),

@@ -64,3 +64,48 @@ def test_a_side_distance_penalises_only_what_the_body_would_clip():
     for bad in (-0.1, 0.6, float("nan")):
         with pytest.raises(ValueError, match="side_distance"):
             RewardConfig(side_distance=bad)
+
+
+def test_new_ground_adds_its_reward_per_cell_and_a_contact_earns_none():
+    cfg = RewardConfig(new_cell_reward=0.5)
+    free, close = 3.0, 0.3
+    assert reward(FORWARD, free, False, cfg, new_cells=2) == pytest.approx(cfg.forward_reward + 1.0)
+    assert reward(FORWARD, free, False, cfg) == cfg.forward_reward                   # old ground: the paper's
+    assert reward(FORWARD, close, False, cfg, new_cells=1) == pytest.approx(cfg.obstacle_penalty + 0.5)
+    assert reward(0, free, False, cfg, new_cells=1) == pytest.approx(cfg.turn_penalty + 0.5)
+    assert reward(FORWARD, free, True, cfg, new_cells=3) == cfg.collision_penalty
+    assert reward(FORWARD, free, False, RewardConfig(), new_cells=3) == RewardConfig().forward_reward
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="new_cell_reward"):
+            RewardConfig(new_cell_reward=bad)
+
+
+def test_the_env_pays_for_each_cell_first_visited_and_training_carries_the_value():
+    from hil_sim.env import EnvConfig, ExplorationEnv
+    from training.config import TrainConfig, TrainConfigError
+    from training.train import env_config
+
+    def rewards(cfg: RewardConfig) -> tuple[list[float], list[int]]:
+        """Forward from the map's start, the same seed: the rewards and the cells first visited each step."""
+        env = ExplorationEnv(EnvConfig(max_episode_steps=50, reward=cfg, random_start=False))
+        try:
+            env.reset(seed=0, options={"family": "rooms", "map_seed": 10_000})
+            out, new = [], []
+            for _ in range(6):
+                before = int(env.coverage.visited.sum())
+                out.append(env.step(FORWARD)[1])
+                new.append(int(env.coverage.visited.sum()) - before)
+            return out, new
+        finally:
+            env.close()
+
+    paper, new = rewards(RewardConfig())
+    novel, same = rewards(RewardConfig(new_cell_reward=0.5))
+    assert same == new and sum(new) > 0                      # the start faces open floor for a few steps
+    assert novel == pytest.approx([r + 0.5 * n for r, n in zip(paper, new)])
+    config = TrainConfig(new_cell_reward=0.5)
+    assert env_config(config).reward.new_cell_reward == 0.5
+    old = config.to_json().replace(', "new_cell_reward": 0.5', "")          # a run saved before the field
+    assert TrainConfig.from_json(old).new_cell_reward == 0.0
+    with pytest.raises(TrainConfigError, match="new_cell_reward"):
+        TrainConfig(new_cell_reward=-1.0)

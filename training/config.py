@@ -46,6 +46,7 @@ class TrainConfig:
     turn_commitment: bool = True           # as the controller drives (controller.policy.commit_turn)
     proximity_columns: tuple[int, ...] = (0, 80)   # the reward's "closer than 0.5 m" looks here (reward.py)
     side_distance: float = 0.0             # and outside them, closer than this is penalised (0: never)
+    new_cell_reward: float = 0.0           # per 0.25 m cell first visited in the episode (0: the paper's reward)
     grad_clip: float = 10.0
     # the world
     families: tuple[str, ...] = ALL_FAMILIES
@@ -86,13 +87,16 @@ class TrainConfig:
             fail("proximity_columns", f"two column indices START END, 0 <= START < END <= {PerceptionConfig().columns}")
         if not (math.isfinite(self.side_distance) and 0.0 <= self.side_distance <= RewardConfig().obstacle_distance):
             fail("side_distance", f"metres in [0, {RewardConfig().obstacle_distance}]")
+        if not (math.isfinite(self.new_cell_reward) and self.new_cell_reward >= 0.0):
+            fail("new_cell_reward", "a finite reward >= 0 per newly visited cell")
         if not self.families or any(f not in ALL_FAMILIES for f in self.families):
             fail("families", f"a non-empty subset of {list(ALL_FAMILIES)}")
 
     @property
     def reward(self) -> RewardConfig:
         return RewardConfig(proximity_columns=(int(self.proximity_columns[0]), int(self.proximity_columns[1])),
-                            side_distance=float(self.side_distance))
+                            side_distance=float(self.side_distance),
+                            new_cell_reward=float(self.new_cell_reward))
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)

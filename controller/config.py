@@ -13,6 +13,7 @@ from controller.errors import UserInputError
 from controller.kalman import ColumnFilterConfig, RangeFilterConfig
 from controller.model import ExpectedContract
 from controller.modes import ModeConfig
+from controller.near_field import NearFieldConfig
 from controller.perception import PerceptionConfig
 from controller.shield import ShieldConfig
 from controller.stack import MEMORY_SIZES
@@ -58,6 +59,7 @@ class ControllerConfig:
     docking_timeout_s: float = 120.0      # DOCKING in all (every attempt): HUMAN_ASSIST
     robot_radius: float = 0.175           # m, centre to bumper: the docked pose and the dock exception
     undock_distance: float = 0.3          # m reversed off the dock before turning away
+    near_field_memory_s: float = 3.0      # the shield remembers close returns this long (0: off; near_field.py)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     column_filter: ColumnFilterConfig = field(default_factory=ColumnFilterConfig)
     range_filter: RangeFilterConfig = field(default_factory=RangeFilterConfig)
@@ -75,6 +77,9 @@ class ControllerConfig:
             raise ControllerConfigError(f"seek_epsilon = {self.seek_epsilon!r}: expected a probability in [0, 1]")
         if self.epsilon is not None and not (isinstance(self.epsilon, (int, float)) and 0.0 <= self.epsilon <= 1.0):
             raise ControllerConfigError(f"epsilon = {self.epsilon!r}: expected None or a probability in [0, 1]")
+        if not (validation.is_number(self.near_field_memory_s) and 0.0 <= self.near_field_memory_s <= 10.0):
+            raise ControllerConfigError(f"near_field_memory_s = {self.near_field_memory_s!r}: expected seconds in "
+                                        "[0, 10] (0 = off)")
         try:
             self.mode_config()
             self.shield_config()
@@ -105,6 +110,9 @@ class ControllerConfig:
         (l0, l1), (c0, c1), (r0, r1) = p.ir_sections
         return ShieldConfig(stop_distance=self.safety_stop_distance, ahead_columns=(c0, c1),
                             left_columns=(l0, l1), right_columns=(r0, r1))
+
+    def near_field_config(self) -> NearFieldConfig:
+        return NearFieldConfig(robot_radius=self.robot_radius, memory_s=float(self.near_field_memory_s))
 
     def expected_contract(self) -> ExpectedContract:
         p = self.perception

@@ -47,6 +47,7 @@ from controller.readings import (
     dock_problem,
     range_problem,
 )
+from controller.near_field import NearField
 from controller.shield import shield
 from controller.stack import StateStack
 
@@ -117,6 +118,7 @@ class Controller:
         self.collisions = 0
         self.mode_state = initial_mode_state(now)
         self._shield = config.shield_config()
+        self._near = NearField(config.near_field_config())   # close returns out of view, for the shield
         self._modes = config.mode_config()
         self._docking_cfg = config.docking_config()
         self._docking: docking.DockingState | None = None   # one mission's attempts (controller/docking.py)
@@ -129,6 +131,7 @@ class Controller:
         self._pressed = False
         self._fault: str | None = None
         self._last: Command | None = None
+        self._last_at = now
         self._driven: int | None = None    # the action driven last step, for the turn commitment
         self.sample: StepSample | None = None   # the last step, for online learning
 
@@ -146,6 +149,7 @@ class Controller:
                 "(fixed while the controller runs)")
         self.config = config
         self._shield = config.shield_config()
+        self._near.cfg = config.near_field_config()
         self._modes = config.mode_config()
         self._docking_cfg = config.docking_config()
 
@@ -156,8 +160,10 @@ class Controller:
         self._accept(readings, now)
         fault = self._sensor_fault(now)
         q = None
+        self._carry_near_field(now)
         if fault is None:
             self._perception = self.perceiver.perception()
+            self._near.observe(self.perceiver.ir, self._perception.ranges, cfg.perception.min_range)
             q = self.policy.scaled_q_values(self.stack.push(self._perception.ranges), self._scale)
             if not all(map(math.isfinite, q.tolist())):
                 fault = "non-finite Q-values"
@@ -185,7 +191,18 @@ class Controller:
         self.sample = self._sample(fault, d)
         self._last = Command(d.linear, d.angular, mode, d.action, d.reason, d.vetoed, q, transition, events,
                              d.collision)
+        self._last_at = now
         return self._last
+
+    def _carry_near_field(self, now: float) -> None:
+        """Move the remembered returns by what the last command drove since it was given."""
+        if self._last is None:
+            return
+        dt = now - self._last_at
+        if not 0.0 <= dt <= self._near.cfg.memory_s:
+            self._near.reset()          # a clock jump or a long gap: nothing remembered still holds
+        elif dt > 0.0:
+            self._near.move(self._last.linear * dt, self._last.angular * dt, dt)
 
     def _sample(self, fault: str | None, d: Drive) -> StepSample:
         if fault is not None:
@@ -222,7 +239,7 @@ class Controller:
         ir_centre = float(self.perceiver.ir[1])
         seen_ahead = self.perceiver.depth_return(*self._shield.ahead_columns)
         decision = shield(chosen, self._perception.ranges, self._perception.unknown, ir_centre,
-                          not math.isnan(ir_centre), self._shield, seen_ahead)
+                          not math.isnan(ir_centre), self._shield, seen_ahead, self._near.blocking_turn())
         self.vetoes += int(decision.vetoed)
         reason = f"shield: {decision.reason}" if decision.vetoed else "policy"
         linear, angular = self._velocities[decision.action]

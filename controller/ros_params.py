@@ -117,6 +117,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("battery_resume", _DEFAULTS.battery_resume, "battery fraction (0-1) that ends charging"),
     ParamSpec("safety_stop_distance", _DEFAULTS.safety_stop_distance,
               "metres: the shield vetoes forward when the fused range ahead is closer"),
+    ParamSpec("near_field_memory_s", _DEFAULTS.near_field_memory_s,
+              "seconds the shield remembers a close IR or camera return after it leaves every sensor's view, "
+              "and vetoes forward into it (docs/controller.md); 0 = off; [0, 10]", bounds=Bounds(0.0, 10.0)),
     ParamSpec("sensor_timeout_s", _DEFAULTS.sensor_timeout_s,
               "a depth, IR or bumper reading older than this stops the robot"),
     ParamSpec("battery_timeout_s", _DEFAULTS.battery_timeout_s,

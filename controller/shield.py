@@ -62,10 +62,14 @@ def freer_turn(ranges: np.ndarray, cfg: ShieldConfig) -> int:
 
 
 def shield(action: int, ranges: np.ndarray, unknown: np.ndarray, ir_centre: float, ir_centre_valid: bool,
-           cfg: ShieldConfig, depth_return: bool = True) -> ShieldDecision:
+           cfg: ShieldConfig, depth_return: bool = True, beside: int | None = None) -> ShieldDecision:
+    """`beside`: controller.near_field's turn away from something remembered in the path that
+    no sensor sees now (None: nothing there)."""
     if action != FORWARD:
         return ShieldDecision(action, False, "")
     reason = ahead_blocked(ranges, unknown, ir_centre, ir_centre_valid, cfg, depth_return)
-    if reason is None:
-        return ShieldDecision(action, False, "")
-    return ShieldDecision(freer_turn(ranges, cfg), True, reason)
+    if reason is not None:
+        return ShieldDecision(freer_turn(ranges, cfg), True, reason)
+    if beside is not None:
+        return ShieldDecision(beside, True, "obstacle beside (near-field memory)")
+    return ShieldDecision(action, False, "")

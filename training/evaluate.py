@@ -14,6 +14,7 @@ import torch
 
 from controller.policy import commit_turn
 from controller.reward import FORWARD
+from controller.near_field import NearField
 from controller.shield import shield
 from hil_sim.env import EnvConfig, ExplorationEnv
 from hil_sim.maps import HELDOUT_SEEDS
@@ -45,7 +46,9 @@ def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Poli
                 commit_turns: bool = False) -> EpisodeResult:
     obs, info = env.reset(seed=seed, options={"family": family, "map_seed": map_seed})
     pipeline.reset(obs)
-    shield_cfg = pipeline.controller.shield_config()
+    config = pipeline.controller
+    shield_cfg, velocities, dt = config.shield_config(), config.action_velocities(), config.control_period_s
+    near = NearField(config.near_field_config())     # the controller's shield remembers as Controller.step does
     reward_sum, turning, stuck, vetoes, driven = 0.0, 0, 0, 0, None
     for _ in range(steps):
         action = policy(pipeline)
@@ -53,10 +56,12 @@ def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Poli
             action = commit_turn(action, driven)
         if use_shield:
             p = pipeline.perceiver.perception()
+            near.observe(pipeline.perceiver.ir, p.ranges, config.perception.min_range)
             ir_centre = float(pipeline.perceiver.ir[1])
             decision = shield(action, p.ranges, p.unknown, ir_centre, not np.isnan(ir_centre), shield_cfg,
-                              pipeline.perceiver.depth_return(*shield_cfg.ahead_columns))
+                              pipeline.perceiver.depth_return(*shield_cfg.ahead_columns), near.blocking_turn())
             action, vetoes = decision.action, vetoes + int(decision.vetoed)
+            near.move(velocities[action][0] * dt, velocities[action][1] * dt, dt)
         obs, reward, terminated, truncated, info = env.step(action)
         driven = action
         pipeline.step(obs)

@@ -1,0 +1,139 @@
+"""What the side IR rangers saw close by, remembered after it leaves their beams.
+
+The camera (±29°) and the IR beams (0°, ±30°) see nothing beside the robot. A wall corner
+that a side beam saw within a few centimetres of the rim is still there after a turn has
+swung it out of every beam, and a forward step then clips it: the grazes the shield alone
+let through (models/REPORT.md). NearField keeps those returns as points in the robot frame
+for a few seconds, carries them along by the motion the controller commanded (no odometry is
+subscribed, DESIGN §3; over a few steps dead reckoning from the commands is close enough),
+and says when one of them lies in the path a forward step would sweep.
+
+Pure numpy; the controller core and the evaluation share it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.reward import LEFT, RIGHT
+
+
+@dataclass(frozen=True)
+class NearFieldConfig:
+    robot_radius: float = 0.175                           # m, centre to rim, where the IR rangers sit
+    bearings_deg: tuple[float, float, float] = (30.0, 0.0, -30.0)   # left, centre, right (REP 103)
+    min_range: float = 0.1                                # an IR -Inf (closer than this) is put at half of it
+    near_range: float = 0.25                              # returns beyond this, from the rim, are not kept
+    margin: float = 0.03                                  # lateral clearance beyond the radius
+    ahead: float = 0.1                                    # m of forward travel a kept point must leave free
+    memory_s: float = 3.0                                 # how long a point is kept (0: off)
+    # The depth camera: its returns nearer than depth_near are kept too (one column in
+    # column_stride), since a camera with a 0.5 m minimum range loses a corner it drives past.
+    camera_hfov_deg: float = 58.0
+    camera_forward: float = 0.1                           # m, lens ahead of the robot's centre
+    depth_near: float = 0.8
+    column_stride: int = 4
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.memory_s) and self.memory_s >= 0):
+            raise ValueError(f"NearFieldConfig.memory_s = {self.memory_s!r}: expected seconds >= 0 (0: off)")
+        for name in ("robot_radius", "min_range", "near_range", "ahead", "depth_near"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"NearFieldConfig.{name} = {value!r}: expected a finite number > 0")
+        if not (math.isfinite(self.margin) and self.margin >= 0):
+            raise ValueError(f"NearFieldConfig.margin = {self.margin!r}: expected a finite number >= 0")
+        if len(self.bearings_deg) != 3 or not all(math.isfinite(b) for b in self.bearings_deg):
+            raise ValueError(f"NearFieldConfig.bearings_deg = {self.bearings_deg!r}: expected three finite bearings")
+        if not (math.isfinite(self.camera_hfov_deg) and 1.0 <= self.camera_hfov_deg <= 170.0):
+            raise ValueError(f"NearFieldConfig.camera_hfov_deg = {self.camera_hfov_deg!r}: expected degrees in [1, 170]")
+        if not (math.isfinite(self.camera_forward) and self.camera_forward >= 0):
+            raise ValueError(f"NearFieldConfig.camera_forward = {self.camera_forward!r}: expected metres >= 0")
+        if not (isinstance(self.column_stride, int) and self.column_stride >= 1):
+            raise ValueError(f"NearFieldConfig.column_stride = {self.column_stride!r}: expected an integer >= 1")
+
+
+class NearField:
+    """Points (x ahead, y left, age) in the robot frame."""
+
+    def __init__(self, cfg: NearFieldConfig = NearFieldConfig()) -> None:
+        self.cfg = cfg
+        self._bearings = np.radians(np.asarray(cfg.bearings_deg, dtype=np.float64))
+        self._points = np.empty((0, 3))
+
+    def reset(self) -> None:
+        self._points = np.empty((0, 3))
+
+    @property
+    def points(self) -> np.ndarray:
+        """[N, 3]: x, y in metres, age in seconds (a copy)."""
+        return self._points.copy()
+
+    def observe(self, ir: np.ndarray, ranges: np.ndarray | None = None, depth_min: float = 0.5) -> None:
+        """Keep each IR return within near_range of the rim (REP 117: -Inf closer than min_range;
+        +Inf and NaN keep nothing) and, from the fused `ranges` (distances along the optical
+        axis, column 0 the left), the camera's returns in [depth_min, depth_near): below
+        depth_min a column holds an IR override, which the IR points already carry."""
+        if self.cfg.memory_s == 0.0:
+            return
+        r = np.asarray(ir, dtype=np.float64)
+        if r.shape != (3,):
+            raise ValueError(f"NearField.observe: ir has shape {r.shape}: expected (3,) left, centre, right")
+        close = np.where(r == -np.inf, 0.5 * self.cfg.min_range, r)
+        keep = np.isfinite(close) & (close <= self.cfg.near_range)
+        new = []
+        if keep.any():
+            d = self.cfg.robot_radius + close[keep]
+            b = self._bearings[keep]
+            new.append(np.column_stack([d * np.cos(b), d * np.sin(b), np.zeros(len(d))]))
+        if ranges is not None:
+            z = np.asarray(ranges, dtype=np.float64)[::self.cfg.column_stride]
+            u = self._tangents(len(ranges))
+            near = (z >= depth_min) & (z < self.cfg.depth_near)
+            if near.any():
+                zn = z[near]
+                new.append(np.column_stack([self.cfg.camera_forward + zn, zn * u[near], np.zeros(len(zn))]))
+        if new:
+            self._points = np.vstack([self._points, *new])
+
+    def _tangents(self, columns: int) -> np.ndarray:
+        """tan of each kept column's bearing (left positive), for `columns` columns."""
+        if getattr(self, "_tan_for", None) != columns:
+            half = math.tan(math.radians(self.cfg.camera_hfov_deg) / 2.0)
+            centres = (np.arange(columns) + 0.5) / columns
+            self._tan = (half * (1.0 - 2.0 * centres))[::self.cfg.column_stride]
+            self._tan_for = columns
+        return self._tan
+
+    def move(self, linear_m: float, angular_rad: float, dt: float) -> None:
+        """The robot drove `linear_m` forward and turned `angular_rad` (left positive) in `dt` s:
+        the kept points move the other way, and age."""
+        if not len(self._points):
+            return
+        p = self._points
+        half = 0.5 * angular_rad                     # the chord of the arc points along the mid heading
+        x = p[:, 0] - linear_m * math.cos(half)
+        y = p[:, 1] - linear_m * math.sin(half)
+        c, s = math.cos(-angular_rad), math.sin(-angular_rad)
+        moved = np.column_stack([c * x - s * y, s * x + c * y, p[:, 2] + dt])
+        self._points = moved[moved[:, 2] <= self.cfg.memory_s]
+
+    def blocking_turn(self) -> int | None:
+        """The turn away from the nearest kept point in a forward step's swept path, or None."""
+        if not len(self._points):
+            return None
+        x, y = self._points[:, 0], self._points[:, 1]
+        reach = self.cfg.robot_radius + self.cfg.margin
+        inside = (x > 0.0) & (np.abs(y) < reach)
+        if not inside.any():
+            return None
+        rim = np.sqrt(np.maximum(reach * reach - y[inside] ** 2, 0.0))   # the body's front edge at that y
+        gap = x[inside] - rim
+        hit = gap < self.cfg.ahead
+        if not hit.any():
+            return None
+        nearest = int(np.argmin(np.where(hit, gap, np.inf)))
+        return RIGHT if y[inside][nearest] > 0.0 else LEFT

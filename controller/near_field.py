@@ -30,11 +30,13 @@ class NearFieldConfig:
     margin: float = 0.03                                  # lateral clearance beyond the radius
     ahead: float = 0.1                                    # m of forward travel a kept point must leave free
     memory_s: float = 3.0                                 # how long a point is kept (0: off)
-    # The depth camera: its returns nearer than depth_near are kept too (one column in
-    # column_stride), since a camera with a 0.5 m minimum range loses a corner it drives past.
+    # The depth camera: its returns nearer than depth_near are kept too (the nearest of each
+    # block of column_stride columns), since a camera with a 0.5 m minimum range loses a
+    # corner it drives past; 1.5 m, so one that a zigzag brings into the blind wedge beside
+    # the body is kept from where it was last seen (0.8 m missed some, models/REPORT.md).
     camera_hfov_deg: float = 58.0
     camera_forward: float = 0.1                           # m, lens ahead of the robot's centre
-    depth_near: float = 0.8
+    depth_near: float = 1.5
     column_stride: int = 4
 
     def __post_init__(self) -> None:
@@ -90,9 +92,12 @@ class NearField:
             b = self._bearings[keep]
             new.append(np.column_stack([d * np.cos(b), d * np.sin(b), np.zeros(len(d))]))
         if ranges is not None:
-            z = np.asarray(ranges, dtype=np.float64)[::self.cfg.column_stride]
-            u = self._tangents(len(ranges))
-            near = (z >= depth_min) & (z < self.cfg.depth_near)
+            full = np.asarray(ranges, dtype=np.float64)
+            u = self._tangents(len(full))
+            # The nearest camera return in each block of column_stride columns (an IR override,
+            # below depth_min, does not count), at the block's centre bearing.
+            z = np.minimum.reduceat(np.where(full >= depth_min, full, np.inf), self._starts)
+            near = z < self.cfg.depth_near
             if near.any():
                 zn = z[near]
                 new.append(np.column_stack([self.cfg.camera_forward + zn, zn * u[near], np.zeros(len(zn))]))
@@ -103,8 +108,10 @@ class NearField:
         """tan of each kept column's bearing (left positive), for `columns` columns."""
         if getattr(self, "_tan_for", None) != columns:
             half = math.tan(math.radians(self.cfg.camera_hfov_deg) / 2.0)
-            centres = (np.arange(columns) + 0.5) / columns
-            self._tan = (half * (1.0 - 2.0 * centres))[::self.cfg.column_stride]
+            self._starts = np.arange(0, columns, self.cfg.column_stride)
+            ends = np.minimum(self._starts + self.cfg.column_stride, columns)
+            centres = 0.5 * (self._starts + ends) / columns
+            self._tan = half * (1.0 - 2.0 * centres)
             self._tan_for = columns
         return self._tan
 

@@ -29,7 +29,7 @@ from controller.online_swap import (
 from controller.perception import PerceptionConfig, perceive
 from controller.policy import EpsilonSchedule, PolicyConfig, QPolicy
 from controller.replay import Batch, FrameReplay
-from controller.reward import RewardConfig, nearest_obstacle, reward
+from controller.reward import RewardConfig, nearest_obstacle, reward, trained_reward
 
 STATE_VERSION = 1
 
@@ -49,7 +49,7 @@ class OnlineConfig:
     epsilon: EpsilonSchedule = field(default_factory=lambda: EpsilonSchedule(0.1, 0.1, 0))
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     swap: SwapConfig = field(default_factory=SwapConfig)
-    reward: RewardConfig = field(default_factory=RewardConfig)
+    reward: RewardConfig | None = None  # None: the reward the model was trained with (reward.trained_reward)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     seed: int = 0                       # the replay's sampling RNG (the controller's RNG is its own)
 
@@ -137,8 +137,9 @@ class LearningCore:
         self.rng = np.random.default_rng(config.seed)
         self.shadow = ShadowRing(config.swap.shadow_size, base.width)
         self.watch = PerformanceWatch(config.swap)
-        largest = max(abs(config.reward.collision_penalty), abs(config.reward.obstacle_penalty),
-                      abs(config.reward.turn_penalty), abs(config.reward.forward_reward))
+        self.reward = config.reward if config.reward is not None else trained_reward(base.metadata.training_config)
+        largest = max(abs(self.reward.collision_penalty), abs(self.reward.obstacle_penalty),
+                      abs(self.reward.turn_penalty), abs(self.reward.forward_reward))
         self.max_abs_q = default_max_abs_q(config.swap, largest, config.learner.gamma)
         self.deployed, self.good = base, base
         self.deployed_weights, self.good_weights = _copy(weights), _copy(weights)
@@ -162,7 +163,7 @@ class LearningCore:
         frame = state[-self.perception.columns:]
         if self.prev_action is not None:
             assert self.prev_state is not None
-            r = transition_reward(self.prev_action, sample, self.perception, self.config.reward)
+            r = transition_reward(self.prev_action, sample, self.perception, self.reward)
             self.replay.add(self.prev_action, r, frame, False)   # the robot never ends in a terminal state
             self.shadow.add(self.prev_state, self.prev_action, r, state)
             self.watch.record(r, self.prev_vetoed, sample.collision)

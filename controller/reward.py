@@ -52,6 +52,27 @@ class RewardConfig:
                              f"[0, obstacle_distance = {self.obstacle_distance}]")
 
 
+def trained_reward(training_config: str) -> RewardConfig:
+    """The reward a model was trained with, from its metadata's training config (JSON), for
+    learning on the robot: where "closer than 0.5 m" looks. new_cell_reward is left out (the
+    robot keeps no map); a config from before these fields, or without them, is the default."""
+    import json
+
+    try:
+        raw = json.loads(training_config)
+    except ValueError:
+        raw = None
+    if not isinstance(raw, dict):
+        return RewardConfig()
+    columns = raw.get("proximity_columns", [0, 80])
+    try:
+        return RewardConfig(proximity_columns=(int(columns[0]), int(columns[1])),
+                            side_distance=float(raw.get("side_distance", 0.0)))
+    except (TypeError, ValueError, IndexError, KeyError) as err:
+        raise ValueError(f"the model's training config: proximity_columns = {columns!r}, side_distance = "
+                         f"{raw.get('side_distance')!r}: {err}") from None
+
+
 def nearest_obstacle(ranges: np.ndarray, cfg: RewardConfig) -> float:
     """The distance reward() compares with obstacle_distance: the nearest fused range over
     cfg.proximity_columns and, with a side_distance, the other columns' ranges scaled by

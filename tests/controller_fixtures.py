@@ -25,10 +25,10 @@ def random_weights(width: int, hidden: tuple[int, ...] = (32, 16), seed: int = 0
 
 
 def write_model(path: Path, config: ControllerConfig = ControllerConfig(), hidden=(32, 16), seed: int = 0,
-                bias_forward: float = 0.0) -> Path:
+                bias_forward: float = 0.0, training_config: str = json.dumps({"test": True})) -> Path:
     contract = config.expected_contract()
     weights = random_weights(contract.width, hidden, seed, bias_forward)
-    metadata = build_metadata(weights, contract, training_config=json.dumps({"test": True}),
+    metadata = build_metadata(weights, contract, training_config=training_config,
                               action_velocities=config.action_velocities(),
                               rng=np.random.default_rng(seed))
     save_model(build_q_network(weights, metadata), path)

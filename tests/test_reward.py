@@ -109,3 +109,39 @@ def test_the_env_pays_for_each_cell_first_visited_and_training_carries_the_value
     assert TrainConfig.from_json(old).new_cell_reward == 0.0
     with pytest.raises(TrainConfigError, match="new_cell_reward"):
         TrainConfig(new_cell_reward=-1.0)
+
+
+def test_learning_on_the_robot_uses_the_reward_the_model_was_trained_with():
+    from controller.reward import trained_reward
+    from training.config import TrainConfig
+
+    ahead = TrainConfig(proximity_columns=(20, 60), side_distance=0.35, new_cell_reward=0.5).to_json()
+    assert trained_reward(ahead) == RewardConfig(proximity_columns=(20, 60), side_distance=0.35)   # no map on the robot
+    assert trained_reward(TrainConfig().to_json()) == RewardConfig()
+    assert trained_reward('{"gamma": 0.99}') == RewardConfig()          # a model from before the fields
+    assert trained_reward("not json") == RewardConfig()
+    with pytest.raises(ValueError, match="proximity_columns"):
+        trained_reward('{"proximity_columns": [60, 20]}')
+
+
+def test_the_learning_core_takes_the_models_reward_unless_told(tmp_path):
+    import json
+    import logging
+
+    import onnx
+
+    from controller.config import ControllerConfig
+    from controller.model import read_weights
+    from controller.online_state import LearningCore, OnlineConfig
+    from controller.policy import QPolicy
+    from tests.controller_fixtures import write_model
+
+    config = ControllerConfig()
+    path = write_model(tmp_path / "m.onnx", training_config=json.dumps({"proximity_columns": [20, 60]}))
+    policy = QPolicy.load(path, config.expected_contract())
+    weights = read_weights(onnx.load(str(path)), path)
+    core = LearningCore(OnlineConfig(), config, policy, weights, lambda *a: None, logging.getLogger("t"))
+    assert core.reward == RewardConfig(proximity_columns=(20, 60))
+    told = LearningCore(OnlineConfig(reward=RewardConfig()), config, policy, weights, lambda *a: None,
+                        logging.getLogger("t"))
+    assert told.reward == RewardConfig()

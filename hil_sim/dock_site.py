@@ -11,9 +11,10 @@ import dataclasses
 import math
 
 import numpy as np
+from scipy import ndimage
 
 from hil_sim.config import ConfigError
-from hil_sim.maps import DockSite, GridMap, is_pose_free
+from hil_sim.maps import DockSite, GridMap, centre_clearance, is_pose_free
 from hil_sim.world import DOCK_DEPTH, DOCK_WIDTH, wrap_angle
 
 APPROACH_M = 0.5        # free space checked in front of the docked pose: the docking's staging distance
@@ -117,19 +118,43 @@ def in_line_of_sight(grid: GridMap, a: tuple[float, float], b: tuple[float, floa
     return not _occupied(grid, x, y).any()
 
 
+ROOM_CLEARANCE_M = 0.4   # wider than half a 0.75 m doorway: a room's free space ends at its doors
+STAGING_M = 0.5          # the controller's dock_staging_distance default
+
+
+def start_room(grid: GridMap):
+    """in_room(x, y): the point lies in the start's room, the free space connected to the start
+    through points at least ROOM_CLEARANCE_M from any wall (a doorway does not connect)."""
+    clear = centre_clearance(grid)
+    k = clear.shape[0] // grid.rows
+    h = grid.resolution / k
+    labels, _ = ndimage.label(clear >= ROOM_CLEARANCE_M)
+
+    def index(x: float, y: float) -> tuple[int, int]:
+        return min(max(int(y / h), 0), clear.shape[0] - 1), min(max(int(x / h), 0), clear.shape[1] - 1)
+
+    room = labels[index(grid.start[0], grid.start[1])]
+
+    def in_room(x: float, y: float) -> bool:
+        return bool(room) and bool(labels[index(x, y)] == room)
+    return in_room
+
+
 def start_room_dock(grid: GridMap, robot_radius: float, near: tuple[float, float] = (2.0, 6.0)) -> DockSite | None:
     """A dock against a wall in the robot's start room, for a demo that must find it.
 
     Candidates stand on a free cell backed by wall over the dock's width (this cell's wall and
     both neighbours'), facing away from it, valid by dock_site_problem. Kept: those whose docked
-    pose the start sees (a clear line: the same room) from `near` metres (not at the start, and
-    within the room). Chosen: the one that faces the start most squarely, ties to the nearer:
+    pose the start sees (a clear line) from `near` metres (not at the start, and within the
+    room) and whose staging pose is in the start's room (start_room: a clear line alone also
+    passes through aligned doorways, and put rooms 10001's dock two rooms away). Chosen: the one that faces the start most squarely, ties to the nearer:
     a robot coming from there meets it head-on, so the dock stays in the camera's 58 deg view
     while it approaches the staging pose (a dock seen side-on leaves the view, and the
     docking's dead reckoning gives up after 10 s unseen). None when the start room has no such wall.
     """
     occ, res = grid.occupancy, grid.resolution
     sx, sy, _ = grid.start
+    in_room = start_room(grid)
     found: list[tuple[float, float, DockSite]] = []
     for di, dj, yaw in ((0, -1, 0.0), (-1, 0, math.pi / 2), (0, 1, math.pi), (1, 0, -math.pi / 2)):
         for i, j in np.argwhere(~occ):
@@ -143,6 +168,9 @@ def start_room_dock(grid: GridMap, robot_radius: float, near: tuple[float, float
             px, py = x + robot_radius * math.cos(yaw), y + robot_radius * math.sin(yaw)
             distance = math.hypot(px - sx, py - sy)
             if not near[0] <= distance <= near[1] or not in_line_of_sight(grid, (sx, sy), (px, py)):
+                continue
+            staging = px + STAGING_M * math.cos(yaw), py + STAGING_M * math.sin(yaw)
+            if not in_room(*staging):
                 continue
             if dock_site_problem(grid, dock, robot_radius, grid.start) is None:
                 off_axis = abs(wrap_angle(math.atan2(sy - py, sx - px) - yaw))

@@ -80,6 +80,22 @@ def test_the_start_room_dock_is_valid_seen_from_the_start_and_faces_it():
     assert start_room_dock(room, 0.175, near=(5.0, 6.0)) is None        # nothing that far in a 6 x 4 m room
 
 
+def test_the_start_room_dock_is_not_seen_through_aligned_doorways():
+    """rooms 10001: a clear line from the start runs through two doorways to the south wall,
+    6 m off; the start's room ends at its doors (start_room), so the dock stands in it."""
+    from hil_sim.dock_site import in_line_of_sight, start_room, start_room_dock
+    from hil_sim.maps import generate_map
+
+    grid = generate_map("rooms", 10_001)
+    far = (4.875, 0.525)                                               # the docked pose the clear line allowed
+    assert in_line_of_sight(grid, grid.start[:2], far)
+    in_room = start_room(grid)
+    assert in_room(*grid.start[:2]) and not in_room(*far)
+    dock = start_room_dock(grid, 0.175)
+    assert dock is not None and in_room(dock.x + 0.675 * math.cos(dock.yaw), dock.y + 0.675 * math.sin(dock.yaw))
+    assert math.dist(grid.start[:2], (dock.x, dock.y)) < 3.0
+
+
 # -- CLI argument checks ------------------------------------------------------------------------
 
 

@@ -6,7 +6,8 @@ starts: `frozen` (greedy, ε = 0, as deployed), `frozen_eps` (the same weights w
 arm's ε = 0.1: the price of exploring, without learning) and `online` (ε = 0.1 and the robot's
 own learning runtime, controller/online.py, in its deterministic mode). The world is the
 gymnasium env (hil_sim/env.py) driven in-process through the same Controller as the robot;
-the reward per step reported is the env's, the function training optimised.
+the reward per step reported is the env's, the function training optimised (the model's own,
+from its metadata).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from controller.online import OnlineRuntime
 from controller.online_state import OnlineConfig
 from controller.policy import QPolicy
 from controller.readings import BatteryReading, DepthReading, RangeReading, Readings
-from controller.reward import LEFT
+from controller.reward import LEFT, RewardConfig, trained_reward
 from hil_sim.config import MovingObstacles, WorldConfig
 from hil_sim.env import EnvConfig, ExplorationEnv, decode_ir
 from hil_sim.maps import HELDOUT_SEEDS, MapConfig
@@ -61,12 +62,14 @@ class AdaptConfig:
         return self.steps // 2 if self.move_at is None else self.move_at
 
 
-def env_for(seed: int, cfg: AdaptConfig) -> tuple[ExplorationEnv, dict[str, Any]]:
+def env_for(seed: int, cfg: AdaptConfig,
+            reward: RewardConfig = RewardConfig()) -> tuple[ExplorationEnv, dict[str, Any]]:
+    """The held-out map of `seed`, its env paying `reward` (the one the model was trained with)."""
     family, map_seed = FAMILIES[seed % len(FAMILIES)], HELDOUT_SEEDS[seed]
     world = WorldConfig(map=MapConfig(movable_obstacles=cfg.movable_boxes),
                         moving=MovingObstacles(period_steps=cfg.move_step))
     env = ExplorationEnv(EnvConfig(world=world, families=(family,), map_seeds=range(map_seed, map_seed + 1),
-                                   max_episode_steps=cfg.steps))
+                                   max_episode_steps=cfg.steps, reward=reward))
     return env, {"family": family, "map_seed": map_seed}
 
 
@@ -89,7 +92,7 @@ def run_arm(arm: str, seed: int, cfg: AdaptConfig) -> dict[str, Any]:
     weights = read_weights(check_model_file(cfg.model, contract)[0])
     online = replace(cfg.online, seed=seed, epsilon=replace(cfg.online.epsilon, start=cfg.explore_epsilon,
                                                            end=cfg.explore_epsilon))
-    env, where = env_for(seed, cfg)
+    env, where = env_for(seed, cfg, trained_reward(policy.metadata.training_config))
     ir_max = env.config.world.ir.max_range
     period = config.control_period_s
     started = time.perf_counter()

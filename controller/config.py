@@ -5,6 +5,7 @@ One frozen dataclass, validated at construction; the node maps its parameters on
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from controller import validation
@@ -56,6 +57,7 @@ class ControllerConfig:
     dock_contact_timeout_s: float = 3.0   # at the dock without charging: the attempt failed
     seek_timeout_s: float = 600.0         # SEEKING_DOCK without a dock in view: HUMAN_ASSIST
     seek_epsilon: float = 0.3             # random actions while seeking the dock (the shield still on)
+    seek_scan_period_s: float = 30.0      # a full turn in place to look for the dock, every this long (0: never)
     docking_timeout_s: float = 120.0      # DOCKING in all (every attempt): HUMAN_ASSIST
     robot_radius: float = 0.175           # m, centre to bumper: the docked pose and the dock exception
     undock_distance: float = 0.3          # m reversed off the dock before turning away
@@ -75,6 +77,10 @@ class ControllerConfig:
             raise ControllerConfigError(f"control_rate_hz = {self.control_rate_hz!r}: expected at most 100 Hz")
         if not (validation.is_number(self.seek_epsilon) and 0.0 <= self.seek_epsilon <= 1.0):
             raise ControllerConfigError(f"seek_epsilon = {self.seek_epsilon!r}: expected a probability in [0, 1]")
+        if not (validation.is_number(self.seek_scan_period_s) and (self.seek_scan_period_s == 0.0 or
+                                                                    self.seek_scan_period_s > self.seek_scan_s)):
+            raise ControllerConfigError(f"seek_scan_period_s = {self.seek_scan_period_s!r}: expected 0 (never) or "
+                                        f"seconds > one full turn ({self.seek_scan_s:.2f} s at angular_speed)")
         if self.epsilon is not None and not (isinstance(self.epsilon, (int, float)) and 0.0 <= self.epsilon <= 1.0):
             raise ControllerConfigError(f"epsilon = {self.epsilon!r}: expected None or a probability in [0, 1]")
         if not (validation.is_number(self.near_field_memory_s) and 0.0 <= self.near_field_memory_s <= 10.0):
@@ -86,6 +92,11 @@ class ControllerConfig:
             self.docking_config()
         except ValueError as err:
             raise ControllerConfigError(str(err)) from None
+
+    @property
+    def seek_scan_s(self) -> float:
+        """One full turn in place at angular_speed."""
+        return 2.0 * math.pi / self.angular_speed
 
     @property
     def control_period_s(self) -> float:

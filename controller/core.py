@@ -48,6 +48,7 @@ from controller.readings import (
     range_problem,
 )
 from controller.near_field import NearField
+from controller.reward import LEFT
 from controller.shield import shield
 from controller.stack import StateStack
 
@@ -229,6 +230,8 @@ class Controller:
         if now < self._backoff_until:
             return Drive(-self.config.backoff_speed, 0.0, None, "bumper: backing off", collision=collision)
         assert q is not None and self._perception is not None
+        if mode is Mode.SEEKING_DOCK and self._scanning(now):
+            return Drive(0.0, self.config.angular_speed, LEFT, "seeking: turning in place to look for the dock")
         # SEEKING_DOCK: a greedy policy circles its trap (DESIGN §10); random actions under the shield break it.
         epsilon = self._epsilon() if mode is Mode.EXPLORING else self.config.seek_epsilon
         chosen = epsilon_greedy(q, epsilon, self.rng)
@@ -244,6 +247,12 @@ class Controller:
         reason = f"shield: {decision.reason}" if decision.vetoed else "policy"
         linear, angular = self._velocities[decision.action]
         return Drive(linear, angular, decision.action, reason, vetoed=decision.vetoed)
+
+    def _scanning(self, now: float) -> bool:
+        """SEEKING_DOCK turns a full circle in place when it starts and every seek_scan_period_s:
+        a dock anywhere in the room comes into the camera's view (a turn in place is always safe)."""
+        period = self.config.seek_scan_period_s
+        return period > 0.0 and (now - self.mode_state.entered_at) % period < self.config.seek_scan_s
 
     # -- sensing ------------------------------------------------------------------
 

@@ -81,6 +81,8 @@ DOCKING_PARAMS: tuple[ParamSpec, ...] = (
     _docking("seek_timeout_s", "seconds of SEEKING_DOCK without the dock in view before HUMAN_ASSIST", _POSITIVE),
     _docking("seek_epsilon", "share of random actions while seeking the dock (the shield stays on; no learning)",
              Bounds(0.0, 1.0)),
+    _docking("seek_scan_period_s", "seconds between full turns in place while seeking the dock, the first when the "
+             "seek starts; 0 = never; more than one turn (2 pi / angular_speed)", Bounds(0.0, 3600.0)),
     _docking("docking_timeout_s", "seconds in DOCKING, all attempts together, before HUMAN_ASSIST", _POSITIVE),
     _docking("dock_attempts", "drive-in attempts before HUMAN_ASSIST", Bounds(1, 20)),
     _docking("dock_contact_timeout_s", "seconds at the dock face without charging before the attempt fails",

@@ -14,7 +14,7 @@ from controller.core import Controller
 from controller.model import ModelError
 from controller.modes import Mode
 from controller.readings import BatteryReading, BumperReading, DepthReading, DockReading, RangeReading, Readings
-from controller.reward import FORWARD
+from controller.reward import FORWARD, LEFT
 from tests.controller_fixtures import load_policy, write_model
 
 PERIOD = 0.2
@@ -229,3 +229,23 @@ def test_floods_after_good_frames_never_drive_forward(forward_model, fill, ir):
     assert all(cmd.linear <= 0 and math.isfinite(cmd.angular) for cmd in flood)
     assert all(cmd.vetoed for cmd in flood if cmd.reason.startswith("shield"))
     assert drive(c, 2, start=2.6)[-1].linear > 0, "motion resumes with valid frames"
+
+
+def test_seeking_turns_a_full_circle_first_and_again_every_scan_period(forward_model):
+    """A dock anywhere in the room comes into view during the turn; the forward-biased model
+    drives on between scans (battery 0.15: low, not yet critical)."""
+    config = ControllerConfig(seek_scan_period_s=20.0, seek_epsilon=0.0)
+    c = make(forward_model, config)
+    drive(c, 2)
+    cmds = drive(c, 150, start=0.4, battery=0.15)
+    seek = [cmd for cmd in cmds if cmd.mode is Mode.SEEKING_DOCK]
+    scan = [cmd for k, cmd in enumerate(seek) if (k * PERIOD) % 20.0 < config.seek_scan_s - 1e-9]
+    assert scan and all(cmd.action == LEFT and cmd.linear == 0.0 and cmd.reason.startswith("seeking: turning")
+                        for cmd in scan)
+    assert len(scan) == 2 * math.ceil(config.seek_scan_s / PERIOD)  # at the start and again 20 s in
+    between = [cmd for k, cmd in enumerate(seek) if (k * PERIOD) % 20.0 >= config.seek_scan_s + PERIOD]
+    assert between and all(cmd.action == FORWARD for cmd in between), "between scans the policy drives"
+    with pytest.raises(ControllerConfigError, match="seek_scan_period_s"):
+        ControllerConfig(seek_scan_period_s=5.0)                  # shorter than one turn (7.85 s)
+    assert not any(cmd.reason.startswith("seeking: turning")
+                   for cmd in drive(make(forward_model, ControllerConfig(seek_scan_period_s=0.0)), 10, battery=0.15))

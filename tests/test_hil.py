@@ -98,11 +98,6 @@ def window(trace: np.ndarray, start: float, end: float) -> np.ndarray:
     return trace[(t >= start - 1e-6) & (t < end - 1e-6)]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known, tracked (models/REPORT.md, 'Not done'): the shipped model covers less than the reactive rule. "
-    "On rooms 10000 both circle the start room; the model keeps 0.5 m from walls, as the paper's reward "
-    "asks, and never takes the 0.75 m doorway. strict: an unexpected pass fails, so the mark goes "
-    "with the first model that beats the bar"))
 def test_explores_a_heldout_map_beyond_the_reactive_baseline_without_collision(tmp_path):
     """Three sim minutes with the shipped model; the reactive rule on the same map, start and
     steps is the bar. Also the one test that records: the MCAP holds what Foxglove needs."""

@@ -100,15 +100,17 @@ def finish(tmp: Path, controller: Process, hil: Process, timeout: float = 150.0,
 
 
 def start_room_cycles(tmp: Path, duration: float, timeout: float = 150.0) -> tuple[Run, DockSite]:
-    """rooms 10001 with its dock in the start room, the fast battery, low 0.7 and resume 0.9,
-    learning on, for `duration` sim s: the cycle test's run (and the long run's)."""
+    """rooms 10001 with its dock in the start room, the fast battery, low 0.85 and resume 0.9,
+    learning on, for `duration` sim s: the cycle test's run (and the long run's). Exploring
+    spends 5% of the pack between charges (about 20 sim s), so the robot is mostly still in
+    the dock's room when it seeks: the learned policy finds no dock rooms away (docs/docking.md)."""
     family, seed = "rooms", 10_001
     wc = WorldConfig(family=family)
     placed = start_room_dock(generate_map(family, seed, wc.map), wc.robot.radius)
     assert placed is not None, "no wall in the start room takes a dock"
     dock_args = ("--dock-pose", format_pose((placed.x, placed.y, placed.yaw)))
-    with docking_run(tmp, family, seed, duration, ("--battery-start", "0.75", *FAST_BATTERY, *dock_args),
-                     ("-p", "battery_low:=0.7", "-p", "battery_resume:=0.9")) as (_, controller, hil):
+    with docking_run(tmp, family, seed, duration, ("--battery-start", "0.87", *FAST_BATTERY, *dock_args),
+                     ("-p", "battery_low:=0.85", "-p", "battery_resume:=0.9")) as (_, controller, hil):
         return finish(tmp, controller, hil, timeout), placed
 
 

@@ -59,20 +59,25 @@ class NearFieldConfig:
 
 
 class NearField:
-    """Points (x ahead, y left, age) in the robot frame."""
+    """Kept returns as points (x ahead, y left, age) in the robot frame, in three flat arrays."""
 
     def __init__(self, cfg: NearFieldConfig = NearFieldConfig()) -> None:
         self.cfg = cfg
         self._bearings = np.radians(np.asarray(cfg.bearings_deg, dtype=np.float64))
-        self._points = np.empty((0, 3))
+        self.reset()
 
     def reset(self) -> None:
-        self._points = np.empty((0, 3))
+        self._x = self._y = self._age = np.empty(0)
 
     @property
     def points(self) -> np.ndarray:
         """[N, 3]: x, y in metres, age in seconds (a copy)."""
-        return self._points.copy()
+        return np.column_stack([self._x, self._y, self._age])
+
+    def _keep(self, x: np.ndarray, y: np.ndarray) -> None:
+        self._x = np.concatenate([self._x, x])
+        self._y = np.concatenate([self._y, y])
+        self._age = np.concatenate([self._age, np.zeros(len(x))])
 
     def observe(self, ir: np.ndarray, ranges: np.ndarray | None = None, depth_min: float = 0.5) -> None:
         """Keep each IR return within near_range of the rim (REP 117: -Inf closer than min_range;
@@ -86,11 +91,12 @@ class NearField:
             raise ValueError(f"NearField.observe: ir has shape {r.shape}: expected (3,) left, centre, right")
         close = np.where(r == -np.inf, 0.5 * self.cfg.min_range, r)
         keep = np.isfinite(close) & (close <= self.cfg.near_range)
-        new = []
+        xs, ys = [], []
         if keep.any():
             d = self.cfg.robot_radius + close[keep]
             b = self._bearings[keep]
-            new.append(np.column_stack([d * np.cos(b), d * np.sin(b), np.zeros(len(d))]))
+            xs.append(d * np.cos(b))
+            ys.append(d * np.sin(b))
         if ranges is not None:
             full = np.asarray(ranges, dtype=np.float64)
             u = self._tangents(len(full))
@@ -100,9 +106,10 @@ class NearField:
             near = z < self.cfg.depth_near
             if near.any():
                 zn = z[near]
-                new.append(np.column_stack([self.cfg.camera_forward + zn, zn * u[near], np.zeros(len(zn))]))
-        if new:
-            self._points = np.vstack([self._points, *new])
+                xs.append(self.cfg.camera_forward + zn)
+                ys.append(zn * u[near])
+        if xs:
+            self._keep(np.concatenate(xs), np.concatenate(ys))
 
     def _tangents(self, columns: int) -> np.ndarray:
         """tan of each kept column's bearing (left positive), for `columns` columns."""
@@ -117,30 +124,31 @@ class NearField:
 
     def move(self, linear_m: float, angular_rad: float, dt: float) -> None:
         """The robot drove `linear_m` forward and turned `angular_rad` (left positive) in `dt` s:
-        the kept points move the other way, and age."""
-        if not len(self._points):
+        the kept points move the other way, and age; those older than memory_s go."""
+        if not len(self._x):
             return
-        p = self._points
         half = 0.5 * angular_rad                     # the chord of the arc points along the mid heading
-        x = p[:, 0] - linear_m * math.cos(half)
-        y = p[:, 1] - linear_m * math.sin(half)
+        x = self._x - linear_m * math.cos(half)
+        y = self._y - linear_m * math.sin(half)
         c, s = math.cos(-angular_rad), math.sin(-angular_rad)
-        moved = np.column_stack([c * x - s * y, s * x + c * y, p[:, 2] + dt])
-        self._points = moved[moved[:, 2] <= self.cfg.memory_s]
+        x, y, age = c * x - s * y, s * x + c * y, self._age + dt
+        if age[0] > self.cfg.memory_s:               # oldest first: drop a prefix
+            keep = age <= self.cfg.memory_s
+            x, y, age = x[keep], y[keep], age[keep]
+        self._x, self._y, self._age = x, y, age
 
     def blocking_turn(self) -> int | None:
         """The turn away from the nearest kept point in a forward step's swept path, or None."""
-        if not len(self._points):
+        if not len(self._x):
             return None
-        x, y = self._points[:, 0], self._points[:, 1]
+        x, y = self._x, self._y
         reach = self.cfg.robot_radius + self.cfg.margin
         inside = (x > 0.0) & (np.abs(y) < reach)
         if not inside.any():
             return None
-        rim = np.sqrt(np.maximum(reach * reach - y[inside] ** 2, 0.0))   # the body's front edge at that y
-        gap = x[inside] - rim
-        hit = gap < self.cfg.ahead
-        if not hit.any():
+        yi = y[inside]
+        gap = x[inside] - np.sqrt(np.maximum(reach * reach - yi ** 2, 0.0))   # to the body's front edge
+        k = int(np.argmin(gap))
+        if not gap[k] < self.cfg.ahead:
             return None
-        nearest = int(np.argmin(np.where(hit, gap, np.inf)))
-        return RIGHT if y[inside][nearest] > 0.0 else LEFT
+        return RIGHT if yi[k] > 0.0 else LEFT

@@ -242,7 +242,8 @@ class Controller:
         ir_centre = float(self.perceiver.ir[1])
         seen_ahead = self.perceiver.depth_return(*self._shield.ahead_columns)
         decision = shield(chosen, self._perception.ranges, self._perception.unknown, ir_centre,
-                          not math.isnan(ir_centre), self._shield, seen_ahead, self._near.blocking_turn())
+                          not math.isnan(ir_centre), self._shield, seen_ahead, self._near.blocking_turn(),
+                          self.perceiver.ir_return(1))
         self.vetoes += int(decision.vetoed)
         reason = f"shield: {decision.reason}" if decision.vetoed else "policy"
         linear, angular = self._velocities[decision.action]

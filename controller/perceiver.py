@@ -31,6 +31,7 @@ class Perceiver:
         self._estimate: ColumnEstimate | None = None
         self._band = np.full(self.config.columns, np.nan, dtype=np.float32)   # the newest frame, unfiltered
         self._ir = np.full(3, np.nan, dtype=np.float32)
+        self._ir_raw = np.full(3, np.nan, dtype=np.float64)   # the newest reading, unfiltered
         self._depth_stamp = -math.inf
         self._ir_stamp = -math.inf
 
@@ -54,7 +55,8 @@ class Perceiver:
         """Three REP 117 ranges: left, centre, right."""
         dt = self._dt(stamp - self._ir_stamp)
         self._ir_stamp = stamp
-        self._ir = self.ranges.update(np.asarray(ranges, dtype=np.float64), dt)
+        self._ir_raw = np.asarray(ranges, dtype=np.float64)
+        self._ir = self.ranges.update(self._ir_raw, dt)
 
     def depth_return(self, c0: int, c1: int) -> bool:
         """Whether the newest depth frame has any valid return in columns c0:c1. The filter
@@ -62,6 +64,12 @@ class Perceiver:
         its return but not for a camera that returns nothing at all (a NaN or Inf flood):
         the shield asks this too."""
         return not bool(np.isnan(self._band[c0:c1]).all())
+
+    def ir_return(self, i: int) -> bool:
+        """Whether the newest reading of IR sensor i is a finite return. The IR filter holds an
+        estimate through invalid readings for about a second (kalman.py); in a NaN or +Inf flood
+        that estimate is not a measurement of now, and the shield asks this too."""
+        return bool(math.isfinite(self._ir_raw[i]))
 
     def perception(self) -> Perception:
         """Filtered columns (unknown ones at max_range) with the filtered IR override."""

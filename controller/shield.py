@@ -34,21 +34,22 @@ class ShieldDecision:
 
 
 def ahead_blocked(ranges: np.ndarray, unknown: np.ndarray, ir_centre: float, ir_centre_valid: bool,
-                  cfg: ShieldConfig, depth_return: bool = True) -> str | None:
+                  cfg: ShieldConfig, depth_return: bool = True, ir_return: bool = True) -> str | None:
     """Why forward is unsafe, or None. REP 117 for the IR: -Inf too close, +Inf clear, NaN invalid.
 
     `depth_return`: the newest depth frame has some valid return ahead. When it has none and
     the centre IR has no finite return either (NaN, or +Inf), nothing measured now says the
     way is free, whatever the filters still hold: no forward. A real scene ahead nearly
     always returns something within 5 m (a corridor's walls at the edge of the section); a
-    blind camera with a blind IR is a fault or a flood.
+    blind camera with a blind IR is a fault or a flood. `ir_return`: the newest centre IR
+    reading itself is a finite return (the filtered value holds through a flood's first second).
     """
     c0, c1 = cfg.ahead_columns
     if float(ranges[c0:c1].min()) < cfg.stop_distance:   # methods: cheaper calls than np.min
         return "obstacle ahead"
     if ir_centre_valid and (ir_centre == -np.inf or ir_centre < cfg.stop_distance):
         return "obstacle ahead (IR)"
-    if not depth_return and not (ir_centre_valid and math.isfinite(ir_centre)):
+    if not depth_return and not (ir_return and ir_centre_valid and math.isfinite(ir_centre)):
         return "ahead unmeasured: no depth return in this frame and no IR return"
     if not ir_centre_valid and bool(unknown[c0:c1].all()):
         return "ahead unknown: no depth return and no valid IR"
@@ -62,12 +63,13 @@ def freer_turn(ranges: np.ndarray, cfg: ShieldConfig) -> int:
 
 
 def shield(action: int, ranges: np.ndarray, unknown: np.ndarray, ir_centre: float, ir_centre_valid: bool,
-           cfg: ShieldConfig, depth_return: bool = True, beside: int | None = None) -> ShieldDecision:
+           cfg: ShieldConfig, depth_return: bool = True, beside: int | None = None,
+           ir_return: bool = True) -> ShieldDecision:
     """`beside`: controller.near_field's turn away from something remembered in the path that
     no sensor sees now (None: nothing there)."""
     if action != FORWARD:
         return ShieldDecision(action, False, "")
-    reason = ahead_blocked(ranges, unknown, ir_centre, ir_centre_valid, cfg, depth_return)
+    reason = ahead_blocked(ranges, unknown, ir_centre, ir_centre_valid, cfg, depth_return, ir_return)
     if reason is not None:
         return ShieldDecision(freer_turn(ranges, cfg), True, reason)
     if beside is not None:

@@ -231,6 +231,19 @@ def test_floods_after_good_frames_never_drive_forward(forward_model, fill, ir):
     assert drive(c, 2, start=2.6)[-1].linear > 0, "motion resumes with valid frames"
 
 
+@pytest.mark.parametrize("fill, ir", [(np.nan, (np.nan,) * 3), (np.inf, (np.inf,) * 3)])
+def test_a_flood_stops_forward_at_once_even_while_the_ir_filter_holds_a_return(forward_model, fill, ir):
+    """A wall 1.2 m ahead on the centre IR before the flood: the IR filter holds that finite
+    estimate for about a second through NaN (and for its confirmations through +Inf); it is
+    not a measurement of now (HIL flood test, sim t 10.2-10.6 s)."""
+    c = make(forward_model)
+    seen = (np.inf, 1.2, np.inf)
+    assert drive(c, 3, ir=seen)[-1].linear > 0
+    assert math.isfinite(float(c.perceiver.ir[1]))
+    flood = drive(c, 5, start=0.6, depth=np.full_like(OPEN, fill), ir=ir)
+    assert all(cmd.linear <= 0 for cmd in flood), [(cmd.linear, cmd.reason) for cmd in flood]
+
+
 def test_seeking_turns_a_full_circle_first_and_again_every_scan_period(forward_model):
     """A dock anywhere in the room comes into view during the turn; the forward-biased model
     drives on between scans (battery 0.15: low, not yet critical)."""

@@ -59,7 +59,8 @@ def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Poli
             near.observe(pipeline.perceiver.ir, p.ranges, config.perception.min_range)
             ir_centre = float(pipeline.perceiver.ir[1])
             decision = shield(action, p.ranges, p.unknown, ir_centre, not np.isnan(ir_centre), shield_cfg,
-                              pipeline.perceiver.depth_return(*shield_cfg.ahead_columns), near.blocking_turn())
+                              pipeline.perceiver.depth_return(*shield_cfg.ahead_columns), near.blocking_turn(),
+                              pipeline.perceiver.ir_return(1))
             action, vetoes = decision.action, vetoes + int(decision.vetoed)
             near.move(velocities[action][0] * dt, velocities[action][1] * dt, dt)
         obs, reward, terminated, truncated, info = env.step(action)

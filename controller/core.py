@@ -8,12 +8,13 @@ HIL node and the robot run it the same way (DESIGN §2). No threads, no clocks, 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from typing import Any, NamedTuple
+from dataclasses import fields
+from typing import Any
 
 import numpy as np
 
 from controller import docking
+from controller.command import Command, Drive, StepSample
 from controller.config import ControllerConfig, ControllerConfigError
 from controller.modes import (
     Event,
@@ -24,6 +25,7 @@ from controller.modes import (
     initial_mode_state,
     step_mode,
 )
+from controller.near_field import NearField
 from controller.perceiver import Perceiver
 from controller.perception import Perception
 from controller.policy import (
@@ -47,57 +49,11 @@ from controller.readings import (
     dock_problem,
     range_problem,
 )
-from controller.near_field import NearField
 from controller.reward import LEFT
 from controller.shield import shield
 from controller.stack import StateStack
 
 ACTION_NAMES = ("left", "right", "forward")
-
-
-@dataclass(frozen=True)
-class Command:
-    linear: float                 # m/s, always finite
-    angular: float                # rad/s, REP 103, always finite
-    mode: Mode
-    action: int | None            # the discrete action driven, None when not the policy's
-    reason: str                   # why this command ("policy", "shield: obstacle ahead", "depth stale", ...)
-    vetoed: bool = False
-    q_values: np.ndarray | None = None
-    transition: Transition | None = None
-    events: tuple[Event, ...] = ()
-    collision: bool = False       # a bumper contact began this step
-
-    @property
-    def is_stop(self) -> bool:
-        return self.linear == 0.0 and self.angular == 0.0
-
-
-class StepSample(NamedTuple):
-    """What online learning needs from one step (controller/online.py): no copies, no work.
-
-    `frame` is the perception vector pushed onto the memory stack (metres), None on a fault
-    step (nothing pushed). `depth`/`ir` are the raw latest readings the env's reward is
-    computed from (the unfiltered fused minimum, as hil_sim/env.py does). `contact` is a
-    fresh bumper press now: the collision term of the reward."""
-    frame: np.ndarray | None
-    action: int | None            # the action driven (after turn commitment and the shield)
-    depth: np.ndarray | None
-    ir: np.ndarray | None
-    contact: bool
-    collision: bool               # a contact began this step (counted once)
-    vetoed: bool
-    learning: bool                # Controller.learning after this step's mode events
-
-
-class Drive(NamedTuple):
-    """What the mode asks the wheels for this step; step() wraps it in the Command."""
-    linear: float
-    angular: float
-    action: int | None
-    reason: str
-    vetoed: bool = False
-    collision: bool = False
 
 
 _STOP = Drive(0.0, 0.0, None, "stop")

@@ -12,8 +12,19 @@ import math
 
 import numpy as np
 
-from controller.kalman import ColumnEstimate, ColumnFilter, ColumnFilterConfig, RangeFilter, RangeFilterConfig
-from controller.perception import Perception, PerceptionConfig, band_minimum, override_with_ir
+from controller.kalman import (
+    ColumnEstimate,
+    ColumnFilter,
+    ColumnFilterConfig,
+    RangeFilter,
+    RangeFilterConfig,
+)
+from controller.perception import (
+    Perception,
+    PerceptionConfig,
+    band_minimum,
+    override_with_ir,
+)
 
 
 class Perceiver:

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from controller.near_field import NearField
 from controller.policy import commit_turn
 from controller.reward import FORWARD
-from controller.near_field import NearField
 from controller.shield import shield
 from hil_sim.env import EnvConfig, ExplorationEnv
 from hil_sim.maps import HELDOUT_SEEDS

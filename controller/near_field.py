@@ -1,16 +1,16 @@
-"""What the side IR rangers saw close by, remembered after it leaves their beams.
+"""What the IR rangers and the camera saw close by, remembered after it leaves their view.
 
-The camera (±29°) and the IR beams (0°, ±30°) see nothing beside the robot. A wall corner
-that a side beam saw within a few centimetres of the rim is still there after a turn has
-swung it out of every beam, and a forward step then clips it: the grazes the shield alone
-let through (models/REPORT.md). NearField keeps those returns as points in the robot frame
-for a few seconds, carries them along by the motion the controller commanded (no odometry is
-subscribed, DESIGN §3; over a few steps dead reckoning from the commands is close enough),
+The camera (±29°, and only from 0.5 m) and the IR beams (0°, ±30°) see nothing beside the
+robot. A wall corner that a side beam saw within a few centimetres of the rim, or that the
+camera saw on its way past, is still there after a turn or a few steps have taken it out of
+view, and a forward step then clips it: the grazes the shield alone let through
+(models/REPORT.md). NearField keeps those returns as points in the robot frame for a few
+seconds, carries them along by the motion the controller commanded (no odometry is
+subscribed, DESIGN §3; over a few seconds dead reckoning from the commands is close enough),
 and says when one of them lies in the path a forward step would sweep.
 
 Pure numpy; the controller core and the evaluation share it.
 """
-
 from __future__ import annotations
 
 import math

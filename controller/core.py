@@ -50,7 +50,7 @@ from controller.readings import (
     range_problem,
 )
 from controller.reward import LEFT
-from controller.shield import shield
+from controller.shield import shield_perceived
 from controller.stack import StateStack
 
 ACTION_NAMES = ("left", "right", "forward")
@@ -195,11 +195,8 @@ class Controller:
             chosen = commit_turn(chosen, self._driven)
         # The ε schedule's clock: EXPLORING only, so ε resumes after a charge where it paused.
         self.steps += int(mode is Mode.EXPLORING)
-        ir_centre = float(self.perceiver.ir[1])
-        seen_ahead = self.perceiver.depth_return(*self._shield.ahead_columns)
-        decision = shield(chosen, self._perception.ranges, self._perception.unknown, ir_centre,
-                          not math.isnan(ir_centre), self._shield, seen_ahead, self._near.blocking_turn(),
-                          self.perceiver.ir_return(1))
+        decision = shield_perceived(chosen, self.perceiver, self._perception, self._shield,
+                                    self._near.blocking_turn())
         self.vetoes += int(decision.vetoed)
         reason = f"shield: {decision.reason}" if decision.vetoed else "policy"
         linear, angular = self._velocities[decision.action]

@@ -64,6 +64,7 @@ class NearField:
     def __init__(self, cfg: NearFieldConfig = NearFieldConfig()) -> None:
         self.cfg = cfg
         self._bearings = np.radians(np.asarray(cfg.bearings_deg, dtype=np.float64))
+        self._tan_for: int | None = None             # the column count _tangents() was built for
         self.reset()
 
     def reset(self) -> None:
@@ -113,7 +114,7 @@ class NearField:
 
     def _tangents(self, columns: int) -> np.ndarray:
         """tan of each kept column's bearing (left positive), for `columns` columns."""
-        if getattr(self, "_tan_for", None) != columns:
+        if self._tan_for != columns:
             half = math.tan(math.radians(self.cfg.camera_hfov_deg) / 2.0)
             self._starts = np.arange(0, columns, self.cfg.column_stride)
             ends = np.minimum(self._starts + self.cfg.column_stride, columns)

@@ -75,3 +75,13 @@ def shield(action: int, ranges: np.ndarray, unknown: np.ndarray, ir_centre: floa
     if beside is not None:
         return ShieldDecision(beside, True, "obstacle beside (near-field memory)")
     return ShieldDecision(action, False, "")
+
+
+def shield_perceived(action: int, perceiver, perception, cfg: ShieldConfig,
+                     beside: int | None = None) -> ShieldDecision:
+    """shield() on what a controller.perceiver.Perceiver holds now: `perception` (its fused
+    ranges), the filtered centre IR, and whether the newest depth frame and the newest centre
+    IR reading measured anything ahead. The controller core and the evaluation both call this."""
+    ir_centre = float(perceiver.ir[1])
+    return shield(action, perception.ranges, perception.unknown, ir_centre, not math.isnan(ir_centre), cfg,
+                  perceiver.depth_return(*cfg.ahead_columns), beside, perceiver.ir_return(1))

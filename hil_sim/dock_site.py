@@ -13,6 +13,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
+from controller.config import ControllerConfig
 from hil_sim.config import ConfigError
 from hil_sim.maps import DockSite, GridMap, centre_clearance, is_pose_free
 from hil_sim.world import DOCK_DEPTH, DOCK_WIDTH, wrap_angle
@@ -119,7 +120,7 @@ def in_line_of_sight(grid: GridMap, a: tuple[float, float], b: tuple[float, floa
 
 
 ROOM_CLEARANCE_M = 0.4   # wider than half a 0.75 m doorway: a room's free space ends at its doors
-STAGING_M = 0.5          # the controller's dock_staging_distance default
+STAGING_M = ControllerConfig.dock_staging_distance   # where the controller's approach aligns, by default
 
 
 def start_room(grid: GridMap):

@@ -9,13 +9,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from controller.near_field import NearField
 from controller.policy import commit_turn
 from controller.reward import FORWARD
-from controller.shield import shield
+from controller.shield import shield_perceived
 from hil_sim.env import EnvConfig, ExplorationEnv
 from hil_sim.maps import HELDOUT_SEEDS
 from training.pipeline import ObservationPipeline
@@ -57,10 +56,7 @@ def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Poli
         if use_shield:
             p = pipeline.perceiver.perception()
             near.observe(pipeline.perceiver.ir, p.ranges, config.perception.min_range)
-            ir_centre = float(pipeline.perceiver.ir[1])
-            decision = shield(action, p.ranges, p.unknown, ir_centre, not np.isnan(ir_centre), shield_cfg,
-                              pipeline.perceiver.depth_return(*shield_cfg.ahead_columns), near.blocking_turn(),
-                              pipeline.perceiver.ir_return(1))
+            decision = shield_perceived(action, pipeline.perceiver, p, shield_cfg, near.blocking_turn())
             action, vetoes = decision.action, vetoes + int(decision.vetoed)
             near.move(velocities[action][0] * dt, velocities[action][1] * dt, dt)
         obs, reward, terminated, truncated, info = env.step(action)

@@ -191,7 +191,14 @@ class ControllerNode(Node):
         self._store("dock", rc.pose_to_dock, msg)
 
     def _on_bumper(self, msg: Bool) -> None:
-        self._store("bumper", lambda m: rc.bool_to_bumper(m, self._now()), msg)
+        """A Bool has no stamp: it takes this node's clock at arrival. Under use_sim_time that
+        clock reads 0 until the first /clock, and a bumper stamped 0 would read as stale at the
+        first tick (a SAFE_STOP held until the next bumper): it is dropped, the next one counts.
+        The callbacks of one tick need not run in publishing order (the bumper goes out after
+        /clock), so this happens whenever the first bumper beats the first /clock."""
+        now = self._now()
+        if now > 0.0:
+            self._store("bumper", lambda m: rc.bool_to_bumper(m, now), msg)
 
     def _on_ir(self, index: int, msg: Range) -> None:
         """The core takes the three sensors as one reading, stamped by the oldest of them:

@@ -21,7 +21,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import BatteryState, Image, Range
-from std_msgs.msg import String
+from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
 from controller import ros_conversions as rc
@@ -238,6 +238,13 @@ def test_sim_time_one_cmd_per_tick_then_sigterm():
         matched = lambda: clock.get_subscription_count() > 0 and sensors.depth.get_subscription_count() > 0
         assert side.spin_until(lambda: matched() and side.node.count_publishers("cmd_vel") > 0, 30.0), \
             process.output()
+        # A bumper that arrives before the first /clock (the node's time still 0) has no time to
+        # be stamped with: taken, it would read 1000 s stale at the first tick and hold SAFE_STOP.
+        bumper = side.node.create_publisher(Bool, "bumper", 5)
+        assert side.spin_until(lambda: bumper.get_subscription_count() > 0, 10.0)
+        for _ in range(5):                             # the first may be lost while discovery ends
+            bumper.publish(Bool(data=False))
+            side.spin_for(0.1)
         ns, per_step = 1_000 * 1_000_000_000, []      # sim time starts at 1000 s: far from the wall clock
         for _step in range(16):
             ns += int(PERIOD * 1e9)

@@ -42,9 +42,10 @@ class ControllerConfig:
     sensor_timeout_s: float = 0.5
     battery_timeout_s: float = 5.0
     battery_low: float = 0.2
-    # 0.8, not the 0.95: a Li-ion pack charges at constant current to about 80 % and
-    # then tapers (constant voltage), so the last 15 % take about as long as the first 60 %;
-    # cycling 20-80 % also ages the pack least. docs/docking.md.
+    # 0.95, the issue's. 0.8 is the documented choice for more exploring time or pack life: a
+    # Li-ion pack charges at constant current to about 80 % and then tapers (constant voltage),
+    # so the last 15 % take about as long as the first 60 %; cycling 20-80 % also ages the pack
+    # least. docs/docking.md.
     battery_resume: float = 0.95
     battery_critical: float = 0.1         # SEEKING_DOCK below this calls a human (0 = never)
     future_tolerance_s: float = 0.05      # a stamp this far ahead of `now` is a clock fault, not data

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,8 +57,6 @@ def trained_reward(training_config: str) -> RewardConfig:
     """The reward a model was trained with, from its metadata's training config (JSON), for
     learning on the robot: where "closer than 0.5 m" looks. new_cell_reward is left out (the
     robot keeps no map); a config from before these fields, or without them, is the default."""
-    import json
-
     try:
         raw = json.loads(training_config)
     except ValueError:

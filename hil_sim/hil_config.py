@@ -43,8 +43,6 @@ class HilConfig:
     start_pose: tuple[float, float, float] | None = None   # --start-pose; None = the map's start
 
 
-
-
 class Stop:
     """SIGINT/SIGTERM set a flag; the loop ends at the next step and writes its outputs."""
 

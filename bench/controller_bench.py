@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 
 from bench.report import Result, result, timings
-from controller.config import ControllerConfig
-from controller.core import Controller
-from controller.model import build_metadata, build_q_network, save_model
-from controller.policy import QPolicy
-from controller.readings import BatteryReading, DepthReading, RangeReading, Readings
+from controller.core.config import ControllerConfig
+from controller.core.controller import Controller
+from controller.policy.contract import build_metadata, build_q_network, save_model
+from controller.policy.onnx_policy import QPolicy
+from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
 
 PAPER_LAYERS = (512, 256)
 SMALL_LAYERS = (128, 64)   # 0.24 MB of weights against the paper's 1.35 MB: what the weights cost in the step
@@ -71,7 +71,7 @@ def _step_timings(controller: Controller, frame: np.ndarray, n: int, rng: np.ran
 
 
 def _stepper(controller: Controller, frame: np.ndarray, rng: np.random.Generator) -> Callable[[], None]:
-    period = controller.config.control_period_s
+    period = controller.core.config.control_period_s
     frames = [np.clip(frame + rng.normal(0, 0.02, frame.shape).astype(np.float32), 0.6, 4.5) for _ in range(8)]
     ir = np.array([np.inf, 1.2, np.inf], dtype=np.float32)
     clock = {"t": 0.0, "k": 0}
@@ -134,9 +134,9 @@ import json, sys, numpy as np
 from pathlib import Path
 if sys.argv[1] == "controller":
     from bench.controller_bench import _model, _step_timings
-    from controller.config import ControllerConfig
-    from controller.core import Controller
-    from controller.policy import QPolicy
+    from controller.core.config import ControllerConfig
+    from controller.core.controller import Controller
+    from controller.policy.onnx_policy import QPolicy
     cfg = ControllerConfig()
     path, _ = _model(Path(sys.argv[2]), cfg)
     c = Controller(cfg, QPolicy.load(path, cfg.expected_contract()), np.random.default_rng(0), 0.0)

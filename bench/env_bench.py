@@ -8,8 +8,8 @@ import numpy as np
 import pybullet as pb
 
 from bench.report import Result, result, timings
-from hil_sim.env import EnvConfig, ExplorationEnv
-from hil_sim.sensors import camera_pose
+from hil_sim.world.env import EnvConfig, ExplorationEnv
+from hil_sim.world.sensors import camera_pose
 
 
 def _bare_render(env: ExplorationEnv, width: int, height: int):

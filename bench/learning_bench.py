@@ -11,10 +11,10 @@ import numpy as np
 
 from bench.controller_bench import paper_weights
 from bench.report import Result, result, timings
-from controller.checkpoint_store import measure_checkpoint
-from controller.learner import NumpyDQN
-from controller.online import measure_learning_step
-from controller.replay import Batch
+from controller.checkpoint.store import measure_checkpoint
+from controller.learning.learner import NumpyDQN
+from controller.learning.runtime import measure_learning_step
+from controller.learning.replay import Batch
 
 WIDTH = 400
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from bench.controller_bench import _model
 from bench.report import Result, result
-from controller.config import ControllerConfig
+from controller.core.config import ControllerConfig
 
 RATE_HZ = 30.0
 ECHO = """
@@ -51,8 +51,8 @@ class _Side:
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import BatteryState, Image, Range
 
-        from controller import ros_conversions as rc
-        from hil_sim.ros_side import RosSide
+        from controller.ros import conversions as rc
+        from hil_sim.standin.ros_side import RosSide
 
         self.rc, self.Clock = rc, Clock
         self.side = RosSide(domain, "bench_side")   # its own Context, domain, discovery and DDS profile
@@ -71,7 +71,7 @@ class _Side:
         rc = self.rc
         for pub, value in zip(self.ir, (np.inf, 1.2, np.inf)):
             pub.publish(rc.value_to_range(value, t, "ir", 0.1, 1.5, 0.1))
-        from controller.readings import BatteryReading
+        from controller.perception.readings import BatteryReading
 
         self.battery.publish(rc.reading_to_battery(BatteryReading(0.9, False, -1.0, t)))
         sent = time.perf_counter()
@@ -139,7 +139,7 @@ def _peak_rss_mb(pid: int) -> float:
 
 
 def run(quick: bool = False) -> list[Result]:
-    from hil_sim.hil_launch import (
+    from hil_sim.standin.launch import (
         Process,
         mmqn_command,
         private_domain,

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.report import Result, result
-from hil_sim.env import ExplorationEnv
+from hil_sim.world.env import ExplorationEnv
 from training.config import TrainConfig
 from training.train import env_config, train
 

@@ -1,11 +1,9 @@
-"""The simulated world: pybullet robot, sensors, maps, and the gymnasium env.
+"""The simulated robot: the pybullet world with its gymnasium env (`hil_sim.world`) and the
+ROS 2 hardware-in-the-loop stand-in that speaks the robot's driver topics (`hil_sim.standin`).
 
-Importing the package registers `MMQN/Exploration-v0`.
+Importing the package registers `MMQN/Exploration-v0` (hil_sim/world/__init__.py).
 """
 
-import gymnasium as _gym
+from hil_sim.world import ENV_ID
 
-ENV_ID = "MMQN/Exploration-v0"
-
-if ENV_ID not in _gym.registry:
-    _gym.register(id=ENV_ID, entry_point="hil_sim.env:ExplorationEnv")
+__all__ = ["ENV_ID"]

@@ -121,9 +121,9 @@ def docking_lines(s: dict[str, Any]) -> list[str]:
 
 def demo_dock(family: str, seed: int) -> tuple[tuple[float, float, float] | None, str]:
     """(the --dock-pose to use, the line that says where the dock is and why)."""
-    from hil_sim.config import WorldConfig
-    from hil_sim.dock_site import start_room_dock
-    from hil_sim.maps import generate_map
+    from hil_sim.world.config import WorldConfig
+    from hil_sim.world.dock_site import start_room_dock
+    from hil_sim.world.maps import generate_map
 
     wc = WorldConfig(family=family)
     grid = generate_map(family, seed, wc.map)
@@ -138,7 +138,7 @@ def demo_dock(family: str, seed: int) -> tuple[tuple[float, float, float] | None
 
 
 def main(args: argparse.Namespace) -> int:
-    from hil_sim.hil_launch import (
+    from hil_sim.standin.launch import (
         Process,
         controller_command,
         mmqn_command,
@@ -153,8 +153,8 @@ def main(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out)
     paths = {"trajectory PNG": out / "trajectory.png", "summary JSON": out / "summary.json",
              "MCAP recording": out / "run.mcap"}
-    from controller.config import ControllerConfig
-    from hil_sim.dock_site import format_pose
+    from controller.core.config import ControllerConfig
+    from hil_sim.world.dock_site import format_pose
 
     battery_start = ControllerConfig().battery_low + BATTERY_MARGIN   # the controller runs its defaults
     dock_pose, dock_line = demo_dock(args.family, args.map_seed)
@@ -193,10 +193,10 @@ def main(args: argparse.Namespace) -> int:
         for p in reversed(processes):    # the controller last: its final zero twist goes nowhere
             p.stop()
     started = time.perf_counter()
-    from hil_sim.hil_baseline import reactive_baseline
+    from hil_sim.standin.baseline import reactive_baseline
 
     summary = json.loads(paths["summary JSON"].read_text())
-    from hil_sim.config import WorldConfig
+    from hil_sim.world.config import WorldConfig
 
     steps = round(summary["sim_seconds"] / WorldConfig().control_period_s)
     baseline = reactive_baseline(args.family, args.map_seed, steps)

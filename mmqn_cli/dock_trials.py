@@ -30,15 +30,15 @@ def main(args: argparse.Namespace) -> int:
         raise UserInputError(f"--first-seed {args.first_seed}: expected an integer >= 0")
     if not 5.0 <= args.duration <= 3600.0:
         raise UserInputError(f"--duration {args.duration:g}: expected simulated seconds in [5, 3600]")
-    from hil_sim.hil_launch import REPO_MODEL
+    from hil_sim.standin.launch import REPO_MODEL
 
     model = args.model or REPO_MODEL
     if not model.is_file():
         raise UserInputError(f"--model {model}: expected an ONNX model file, found none")
-    from hil_sim.hil_record import check_writable
+    from hil_sim.standin.record import check_writable
 
     out = None if args.out is None else check_writable(args.out, "--out")
-    from hil_sim.dock_trials import TrialConfig, run_trials
+    from hil_sim.standin.dock_trials import TrialConfig, run_trials
 
     cfg = TrialConfig(attempts=args.attempts, family=args.family, map_seed=args.map_seed,
                       first_seed=args.first_seed, duration_s=args.duration, model=model)
@@ -57,7 +57,7 @@ def main(args: argparse.Namespace) -> int:
     result = run_trials(cfg, args.keep, report)
     print(json.dumps(result["summary"], indent=2))
     if out is not None:
-        from hil_sim.hil_summary import write_json
+        from hil_sim.standin.summary import write_json
 
         write_json(out, result)
         print(f"wrote {out}")

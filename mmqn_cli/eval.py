@@ -25,7 +25,7 @@ def main(args: argparse.Namespace) -> int:
     for path in [*args.models, *args.sb3]:
         if not path.is_file():
             raise UserInputError(f"{path}: expected a model file")
-    from hil_sim.env import ALL_FAMILIES
+    from hil_sim.world.env import ALL_FAMILIES
     from training.eval_policies import evaluate, onnx_candidate, random_candidate, reactive_candidate
 
     families = tuple(args.families or ALL_FAMILIES)

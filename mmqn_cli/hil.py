@@ -86,7 +86,7 @@ def _positive(option: str, value: float) -> float:
 
 def check_map_options(family: str, map_seed: int) -> None:
     """--family and --map-seed, as every command that runs a map takes them."""
-    from hil_sim.maps import SEED_MAX, MapFamily
+    from hil_sim.world.maps import SEED_MAX, MapFamily
 
     families = [f.value for f in MapFamily]
     if family not in families:
@@ -97,11 +97,11 @@ def check_map_options(family: str, map_seed: int) -> None:
 
 def build_config(args: argparse.Namespace):
     """The HilConfig for these arguments, or a UserInputError naming the bad one."""
-    from hil_sim.fault_schedule import parse_faults
-    from hil_sim.hil_clock import ClockMode
-    from hil_sim.hil_config import HilConfig
-    from hil_sim.hil_record import check_writable
-    from hil_sim.hil_sensors import DepthFormat
+    from hil_sim.standin.fault_schedule import parse_faults
+    from hil_sim.standin.clock import ClockMode
+    from hil_sim.standin.config import HilConfig
+    from hil_sim.standin.record import check_writable
+    from hil_sim.standin.sensors import DepthFormat
 
     check_map_options(args.family, args.map_seed)
     if args.seed < 0:
@@ -171,9 +171,9 @@ def _poses(args: argparse.Namespace) -> tuple[Pose | None, Pose | None]:
                              "(give one or the other)")
     if args.dock_pose is None and args.start_pose is None:
         return None, None
-    from hil_sim.config import WorldConfig
-    from hil_sim.dock_site import place_dock, start_problem
-    from hil_sim.maps import generate_map
+    from hil_sim.world.config import WorldConfig
+    from hil_sim.world.dock_site import place_dock, start_problem
+    from hil_sim.world.maps import generate_map
 
     wc = WorldConfig(family=args.family)
     grid = generate_map(args.family, args.map_seed, wc.map)
@@ -190,7 +190,7 @@ def _poses(args: argparse.Namespace) -> tuple[Pose | None, Pose | None]:
 
 
 def _battery_and_dock(args: argparse.Namespace):
-    from hil_sim.config import BatteryConfig, DockConfig
+    from hil_sim.world.config import BatteryConfig, DockConfig
 
     for option, value in (("--battery-drain-scale", args.battery_drain_scale),
                           ("--battery-charge-scale", args.battery_charge_scale)):
@@ -207,7 +207,7 @@ def _battery_and_dock(args: argparse.Namespace):
 
 def main(args: argparse.Namespace) -> int:
     config = build_config(args)
-    from hil_sim.hil_node import run
+    from hil_sim.standin.node import run
 
     summary = run(config)
     if args.print_summary:

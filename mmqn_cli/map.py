@@ -16,7 +16,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out)
-    from hil_sim.maps import generate_map, render_map_png, split_of
+    from hil_sim.world.maps import generate_map, render_map_png, split_of
 
     grid = generate_map(args.family, args.seed)
     png = out / f"map_{grid.family.value}_{grid.seed}.png"

@@ -14,7 +14,7 @@ import sys
 from typing import Any
 
 from controller.errors import UserInputError
-from controller.ros_params import PARAMS
+from controller.ros.parameters import PARAMS
 
 
 def _flag(name: str) -> str:
@@ -47,7 +47,7 @@ def main(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from controller.node import ControllerNode
+    from controller.ros.node import ControllerNode
 
     logging.basicConfig(level=logging.INFO, format="[mmqn run] %(levelname)s %(message)s", stream=sys.stderr)
     try:

@@ -18,8 +18,8 @@ import numpy as np
 if __package__ in (None, ""):  # run as a script: make `controller` importable from the checkout
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from controller.checkpoint_format import checkpoint_name
-from controller.checkpoint_store import CheckpointStore
+from controller.checkpoint.format import checkpoint_name
+from controller.checkpoint.store import CheckpointStore
 
 MODEL_ID = "crash-test-model"
 MEMORY_FRAMES = 5

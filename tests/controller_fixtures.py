@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.config import ControllerConfig
-from controller.model import build_metadata, build_q_network, save_model
-from controller.policy import QPolicy
+from controller.core.config import ControllerConfig
+from controller.policy.contract import build_metadata, build_q_network, save_model
+from controller.policy.onnx_policy import QPolicy
 
 
 def random_weights(width: int, hidden: tuple[int, ...] = (32, 16), seed: int = 0, bias_forward: float = 0.0):

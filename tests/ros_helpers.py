@@ -11,8 +11,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from hil_sim.hil_launch import private_domain, ros_environment
-from hil_sim.ros_side import RosSide, ros_side  # noqa: F401 - the tests' node of their own
+from hil_sim.standin.launch import private_domain, ros_environment
+from hil_sim.standin.ros_side import RosSide, ros_side  # noqa: F401 - the tests' node of their own
 
 REPO = Path(__file__).resolve().parent.parent
 

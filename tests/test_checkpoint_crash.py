@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import controller.checkpoint_store as store_module
-from controller.checkpoint_store import (
+import controller.checkpoint.store as store_module
+from controller.checkpoint.store import (
     CheckpointError,
     CheckpointStore,
     LoadedCheckpoint,

@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.checkpoint_format import sha256_hex
-from controller.checkpoint_store import (
+from controller.checkpoint.format import sha256_hex
+from controller.checkpoint.store import (
     CheckpointStore,
     measure_checkpoint,
 )
-from controller.replay import FrameReplay
+from controller.learning.replay import FrameReplay
 
 MODEL = "mmqn-test-0001"
 

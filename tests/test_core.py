@@ -9,12 +9,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from controller.config import ControllerConfig, ControllerConfigError
-from controller.core import Controller
-from controller.model import ModelError
-from controller.modes import Mode
-from controller.readings import BatteryReading, BumperReading, DepthReading, DockReading, RangeReading, Readings
-from controller.reward import FORWARD, LEFT
+from controller.core.config import ControllerConfig, ControllerConfigError
+from controller.core.controller import Controller
+from controller.policy.contract import ModelError
+from controller.mission.modes import Mode
+from controller.perception.readings import BatteryReading, BumperReading, DepthReading, DockReading, RangeReading, Readings
+from controller.learning.reward import FORWARD, LEFT
 from tests.controller_fixtures import load_policy, write_model
 
 PERIOD = 0.2

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.config import ControllerConfig, ControllerConfigError
-from controller.core import Controller
-from controller.docking import (
+from controller.core.config import ControllerConfig, ControllerConfigError
+from controller.core.controller import Controller
+from controller.mission.docking import (
     DockingConfig,
     DockingState,
     DockPose,
@@ -37,9 +37,9 @@ from controller.docking import (
     undock_command,
     wrap,
 )
-from controller.modes import Mode
-from controller.policy import PolicyConfig, QPolicy
-from controller.readings import (
+from controller.mission.modes import Mode
+from controller.policy.onnx_policy import PolicyConfig, QPolicy
+from controller.perception.readings import (
     BatteryReading,
     BumperReading,
     DepthReading,
@@ -51,13 +51,13 @@ from controller.readings import (
     dock_frame_problem,
     dock_problem,
 )
-from controller.shield import ShieldConfig
-from hil_sim.battery import STATUS_CHARGING, STATUS_FULL
-from hil_sim.config import DockConfig, WorldConfig
-from hil_sim.dock_site import dock_alignment
-from hil_sim.dock_trials import start_in_view
-from hil_sim.maps import generate_map
-from hil_sim.world import World
+from controller.safety.shield import ShieldConfig
+from hil_sim.world.battery import STATUS_CHARGING, STATUS_FULL
+from hil_sim.world.config import DockConfig, WorldConfig
+from hil_sim.world.dock_site import dock_alignment
+from hil_sim.standin.dock_trials import start_in_view
+from hil_sim.world.maps import generate_map
+from hil_sim.world.physics import World
 
 MODEL = Path(__file__).resolve().parent.parent / "models" / "mmqn.onnx"
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 import hil_sim
-from controller.reactive import ReactivePolicy
-from hil_sim.config import ConfigError, WorldConfig
-from hil_sim.env import EnvConfig, ExplorationEnv
+from controller.policy.reactive import ReactivePolicy
+from hil_sim.world.config import ConfigError, WorldConfig
+from hil_sim.world.env import EnvConfig, ExplorationEnv
 
 
 def small_env(**kwargs) -> ExplorationEnv:
@@ -166,7 +166,7 @@ def test_bad_env_config_is_named(kwargs, needle):
 
 
 def test_bad_seed_and_family_at_reset_are_named():
-    from hil_sim.maps import MapError
+    from hil_sim.world.maps import MapError
 
     env = small_env()
     try:
@@ -181,8 +181,8 @@ def test_bad_seed_and_family_at_reset_are_named():
 def test_moving_obstacles_relocate():
     from dataclasses import replace
 
-    from hil_sim.config import MovingObstacles
-    from hil_sim.maps import MapConfig
+    from hil_sim.world.config import MovingObstacles
+    from hil_sim.world.maps import MapConfig
 
     world = replace(WorldConfig(), map=MapConfig(movable_obstacles=3), moving=MovingObstacles(period_steps=5))
     env = ExplorationEnv(EnvConfig(world=world, families=("cluttered",), max_episode_steps=50))

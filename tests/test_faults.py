@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil_sim.config import ConfigError, SensorFaults
-from hil_sim.faults import FaultInjector, nan_array
+from hil_sim.world.config import ConfigError, SensorFaults
+from hil_sim.world.faults import FaultInjector, nan_array
 
 
 def run(faults: SensorFaults, n: int = 2000, dt: float = 0.1, seed: int = 0):

@@ -22,14 +22,14 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("pybullet")
 
-from hil_sim.hil_baseline import reactive_baseline
-from hil_sim.hil_launch import (
+from hil_sim.standin.baseline import reactive_baseline
+from hil_sim.standin.launch import (
     Process,
     controller_command,
     mmqn_command,
     ros_environment,
 )
-from hil_sim.hil_summary import read_trace
+from hil_sim.standin.summary import read_trace
 from tests.ros_helpers import ros_side, unique_domain_id
 
 pytestmark = [pytest.mark.hil, pytest.mark.timeout(240)]
@@ -170,7 +170,7 @@ def test_incompatible_qos_is_reported_on_diagnostics(tmp_path):
     )
     from sensor_msgs.msg import Image
 
-    from controller import ros_conversions as rc
+    from controller.ros import conversions as rc
 
     with hil_session(tmp_path, duration=120) as s, ros_side(s.domain, "qos_probe") as side:
         statuses = []

@@ -25,11 +25,11 @@ pytest.importorskip("pybullet")
 
 from std_msgs.msg import String
 
-from hil_sim.config import WorldConfig
-from hil_sim.dock_site import format_pose, start_room_dock
-from hil_sim.hil_launch import REPO_MODEL, Process, mmqn_command, ros_environment
-from hil_sim.hil_summary import read_trace
-from hil_sim.maps import DockSite, generate_map
+from hil_sim.world.config import WorldConfig
+from hil_sim.world.dock_site import format_pose, start_room_dock
+from hil_sim.standin.launch import REPO_MODEL, Process, mmqn_command, ros_environment
+from hil_sim.standin.summary import read_trace
+from hil_sim.world.maps import DockSite, generate_map
 from tests.ros_helpers import ros_side, unique_domain_id
 
 pytestmark = [pytest.mark.hil, pytest.mark.timeout(240)]
@@ -177,7 +177,7 @@ def test_battery_messages_stop_and_the_robot_seeks_the_dock(tmp_path):
 def test_a_seeded_trial_from_a_start_in_view_docks_aligned(tmp_path):
     """`mmqn dock-trials`' path, one attempt: the node and the stand-in over DDS, the robot
     started in view of the map's dock with the battery under battery_low."""
-    from hil_sim.dock_trials import TrialConfig, run_trials
+    from hil_sim.standin.dock_trials import TrialConfig, run_trials
 
     result = run_trials(TrialConfig(attempts=1, first_seed=3, duration_s=40.0), tmp_path)
     attempt = result["attempts"][0]

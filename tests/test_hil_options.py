@@ -10,9 +10,9 @@ import pytest
 
 
 def test_dock_alignment_and_trial_outcome():
-    from hil_sim.dock_site import dock_alignment
-    from hil_sim.dock_trials import outcome, summarise
-    from hil_sim.maps import DockSite
+    from hil_sim.world.dock_site import dock_alignment
+    from hil_sim.standin.dock_trials import outcome, summarise
+    from hil_sim.world.maps import DockSite
 
     dock = DockSite(1.0, 2.0, math.pi / 2)                  # facing +y: docked, the robot faces -y
     lateral, heading = dock_alignment((0.99, 2.2, -math.pi / 2 + math.radians(3)), dock)
@@ -34,8 +34,8 @@ def test_dock_alignment_and_trial_outcome():
 
 
 def test_dock_site_checks_say_what_is_wrong():
-    from hil_sim.dock_site import dock_site_problem
-    from hil_sim.maps import DockSite
+    from hil_sim.world.dock_site import dock_site_problem
+    from hil_sim.world.maps import DockSite
     from tests.worlds import box_room
 
     grid = box_room()          # 6 x 4 m, one-cell walls, start (3, 2)
@@ -53,14 +53,14 @@ def test_dock_site_checks_say_what_is_wrong():
 
 
 def test_the_start_room_dock_is_valid_seen_from_the_start_and_faces_it():
-    from hil_sim.dock_site import (
+    from hil_sim.world.dock_site import (
         dock_site_problem,
         in_line_of_sight,
         place_dock,
         start_room_dock,
     )
-    from hil_sim.maps import generate_map
-    from hil_sim.world import wrap_angle
+    from hil_sim.world.maps import generate_map
+    from hil_sim.world.physics import wrap_angle
     from tests.worlds import box_room
 
     grid = generate_map("rooms", 10_000)
@@ -83,8 +83,8 @@ def test_the_start_room_dock_is_valid_seen_from_the_start_and_faces_it():
 def test_the_start_room_dock_is_not_seen_through_aligned_doorways():
     """rooms 10001: a clear line from the start runs through two doorways to the south wall,
     6 m off; the start's room ends at its doors (start_room), so the dock stands in it."""
-    from hil_sim.dock_site import in_line_of_sight, start_room, start_room_dock
-    from hil_sim.maps import generate_map
+    from hil_sim.world.dock_site import in_line_of_sight, start_room, start_room_dock
+    from hil_sim.world.maps import generate_map
 
     grid = generate_map("rooms", 10_001)
     far = (4.875, 0.525)                                               # the docked pose the clear line allowed

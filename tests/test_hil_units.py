@@ -11,15 +11,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.perception import PerceptionConfig, band_minimum
-from hil_sim.fault_schedule import (
+from controller.perception.fusion import PerceptionConfig, band_minimum
+from hil_sim.standin.fault_schedule import (
     FaultKind,
     FaultSpecError,
     ScheduledStream,
     corrupt_value,
     parse_fault,
 )
-from hil_sim.hil_clock import (
+from hil_sim.standin.clock import (
     REAL_RATES,
     DriverHold,
     LockstepGate,
@@ -29,8 +29,8 @@ from hil_sim.hil_clock import (
     Velocity,
     to_ns,
 )
-from hil_sim.hil_sensors import upsample, upsample_index
-from hil_sim.hil_summary import (
+from hil_sim.standin.sensors import upsample, upsample_index
+from hil_sim.standin.summary import (
     CounterTotal,
     DockingTally,
     RunStats,
@@ -194,7 +194,7 @@ def test_nearest_upsampling_keeps_the_controllers_band_minimum():
 
 def test_msgdef_text_carries_every_dependency():
     pytest.importorskip("rclpy")
-    from hil_sim.hil_record import msgdef_text
+    from hil_sim.standin.record import msgdef_text
 
     text = msgdef_text("nav_msgs/Odometry")
     for dep in ("std_msgs/Header", "builtin_interfaces/Time", "geometry_msgs/PoseWithCovariance",
@@ -207,8 +207,8 @@ def test_recorder_round_trip_and_abort(tmp_path: Path):
     pytest.importorskip("rclpy")
     from mcap_ros2.reader import read_ros2_messages
 
-    from controller import ros_conversions as rc
-    from hil_sim.hil_record import Recorder
+    from controller.ros import conversions as rc
+    from hil_sim.standin.record import Recorder
 
     rec = Recorder(tmp_path / "run.mcap")
     rec.write("odom", rc.odometry(1.0, 2.0, 0.5, 0.25, 0.0, 3.0), to_ns(3.0))

@@ -12,7 +12,7 @@ from filterpy.kalman import KalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.kalman import (
+from controller.perception.kalman import (
     ColumnEstimate,
     ColumnFilter,
     ColumnFilterConfig,

@@ -11,7 +11,7 @@ from filterpy.kalman import KalmanFilter
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.kalman import (
+from controller.perception.kalman import (
     RangeFilter,
     RangeFilterConfig,
 )

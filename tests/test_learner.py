@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from controller.learner import LearnerConfig, NumpyDQN, clip_global_norm, loss_and_gradients
-from controller.replay import Batch
+from controller.learning.learner import LearnerConfig, NumpyDQN, clip_global_norm, loss_and_gradients
+from controller.learning.replay import Batch
 from training.dqn import QNetwork, dqn_update, td_loss
 
 WIDTH, HIDDEN = 400, (512, 256)   # the paper's network: gradients of its real size

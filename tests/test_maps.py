@@ -1,4 +1,4 @@
-"""Tests for hil_sim.maps: seeded layouts, geometry helpers and PNG rendering."""
+"""Tests for hil_sim.world.maps: seeded layouts, geometry helpers and PNG rendering."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
-from hil_sim.maps import (
+from hil_sim.world.maps import (
     HELDOUT_SEEDS, SEED_MAX, TRAIN_SEEDS, Box, DockSite, GridMap, MapConfig, MapError, MapFamily,
     centre_clearance, footprint_cells, generate_map, is_pose_free, render_map_png, sample_free_pose, split_of,
 )
@@ -154,7 +154,7 @@ def test_rooms_has_several_rooms(maps, seed):
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_dead_ends_has_dead_ends(maps, seed):
-    from hil_sim.map_layouts import CORRIDOR_M
+    from hil_sim.world.layouts import CORRIDOR_M
 
     occ = maps[(MapFamily.DEAD_ENDS, seed)].occupancy
     k = round(CORRIDOR_M / 0.25)  # corridor width in cells

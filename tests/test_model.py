@@ -15,7 +15,7 @@ import pytest
 from onnx import TensorProto, helper
 
 from controller.errors import UserInputError
-from controller.model import (
+from controller.policy.contract import (
     FORMAT_VERSION,
     MAX_MODEL_BYTES,
     MAX_NODES,

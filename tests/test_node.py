@@ -24,13 +24,13 @@ from sensor_msgs.msg import BatteryState, Image, Range
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
-from controller import ros_conversions as rc
-from controller.config import ControllerConfig
-from controller.core import Controller
+from controller.ros import conversions as rc
+from controller.core.config import ControllerConfig
+from controller.core.controller import Controller
 from controller.errors import UserInputError
-from controller.modes import Mode
-from controller.readings import BatteryReading
-from controller.ros_params import (
+from controller.mission.modes import Mode
+from controller.perception.readings import BatteryReading
+from controller.ros.parameters import (
     SPECS,
     apply_runtime_config,
     check_change,
@@ -316,7 +316,7 @@ def test_runtime_changes_reach_the_running_core(tmp_path):
     model = write_model(tmp_path / "m.onnx")
     controller = Controller(ControllerConfig(), load_policy(model), np.random.default_rng(0), now=0.0)
     apply_runtime_config(controller, ControllerConfig(safety_stop_distance=0.5, learning=True))
-    assert controller.config.safety_stop_distance == 0.5 and controller._shield.stop_distance == 0.5
+    assert controller.core.config.safety_stop_distance == 0.5 and controller._shield.stop_distance == 0.5
     assert controller.learning
     controller.mode_state = dataclasses.replace(controller.mode_state, mode=Mode.LOW_BATTERY)
     apply_runtime_config(controller, ControllerConfig(learning=False))

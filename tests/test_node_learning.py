@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from std_srvs.srv import Trigger
 
-from controller import ros_conversions as rc
+from controller.ros import conversions as rc
 from tests.ros_helpers import node_process, ros_side, unique_domain_id
 from tests.test_node import NODE, Recorder, Sensors
 

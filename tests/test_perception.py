@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from controller.perception import PerceptionConfig, band_minimum, fuse, perceive
+from controller.perception.fusion import PerceptionConfig, band_minimum, fuse, perceive
 
 CFG = PerceptionConfig()
 

@@ -14,14 +14,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.errors import UserInputError
-from controller.model import (
+from controller.policy.contract import (
     ExpectedContract,
     ModelError,
     build_metadata,
     build_q_network,
     save_model,
 )
-from controller.policy import (
+from controller.policy.onnx_policy import (
     DEFAULT_PROVIDERS,
     DEPLOY_EPSILON,
     PROBE_TOLERANCE,
@@ -114,7 +114,7 @@ def test_any_batch_matches_numpy(tiny_file, batch, seed):
 # --- providers ------------------------------------------------------------------------
 
 def test_logs_the_provider_that_runs(paper, caplog):
-    caplog.set_level(logging.INFO, logger="controller.policy")
+    caplog.set_level(logging.INFO, logger="controller.policy.onnx_policy")
     QPolicy.load(paper[0], CONTRACT)
     assert any(r.levelno == logging.INFO and f"runs on {CPU}" in r.getMessage()
                and str(paper[0]) in r.getMessage() for r in caplog.records)
@@ -126,7 +126,7 @@ def test_default_preference_is_tensorrt_cuda_cpu():
 
 
 def test_a_bogus_provider_first_is_skipped(tiny_file, caplog):
-    caplog.set_level(logging.INFO, logger="controller.policy")
+    caplog.set_level(logging.INFO, logger="controller.policy.onnx_policy")
     config = PolicyConfig(providers=("BogusExecutionProvider", CPU))
     policy = QPolicy.load(tiny_file[0], ExpectedContract(memory_frames=0), config)
     assert policy.provider == CPU
@@ -150,7 +150,7 @@ def test_falls_back_to_cpu_when_a_provider_fails_to_start(tiny_file, monkeypatch
 
     monkeypatch.setattr(onnxruntime, "get_available_providers", lambda: ["CUDAExecutionProvider", CPU])
     monkeypatch.setattr(onnxruntime, "InferenceSession", session)
-    caplog.set_level(logging.INFO, logger="controller.policy")
+    caplog.set_level(logging.INFO, logger="controller.policy.onnx_policy")
     policy = QPolicy.load(tiny_file[0], ExpectedContract(memory_frames=0))
     assert tried == ["CUDAExecutionProvider", CPU] and policy.provider == CPU
     warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
@@ -161,7 +161,7 @@ def test_falls_back_to_cpu_when_a_provider_fails_to_start(tiny_file, monkeypatch
 def test_reports_what_onnxruntime_runs_not_what_was_asked(tiny_file, monkeypatch, caplog):
     # A provider listed as available whose library then fails: onnxruntime quietly uses CPU.
     monkeypatch.setattr(onnxruntime, "get_available_providers", lambda: ["CUDAExecutionProvider", CPU])
-    caplog.set_level(logging.INFO, logger="controller.policy")
+    caplog.set_level(logging.INFO, logger="controller.policy.onnx_policy")
     with pytest.warns(UserWarning):
         policy = QPolicy.load(tiny_file[0], ExpectedContract(memory_frames=0))
     assert policy.provider == CPU

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.replay import FrameReplay
-from controller.stack import StateStack
+from controller.learning.replay import FrameReplay
+from controller.perception.stack import StateStack
 
 
 def frame(v: float, columns: int = 4) -> np.ndarray:

@@ -15,15 +15,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.checkpoint_store import CheckpointStore
-from controller.config import ControllerConfig
-from controller.core import Controller
-from controller.model import check_model_file, read_weights
-from controller.online import OnlineRuntime
-from controller.online_state import OnlineConfig
-from controller.online_swap import SwapConfig
-from controller.policy import EpsilonSchedule, QPolicy
-from controller.readings import BatteryReading, BumperReading, DepthReading, RangeReading, Readings
+from controller.checkpoint.store import CheckpointStore
+from controller.core.config import ControllerConfig
+from controller.core.controller import Controller
+from controller.policy.contract import check_model_file, read_weights
+from controller.learning.runtime import OnlineRuntime
+from controller.learning.learning_core import OnlineConfig
+from controller.learning.model_swap import SwapConfig
+from controller.policy.onnx_policy import EpsilonSchedule, QPolicy
+from controller.perception.readings import BatteryReading, BumperReading, DepthReading, RangeReading, Readings
 from tests.controller_fixtures import write_model
 
 PERIOD = 0.2
@@ -129,5 +129,5 @@ def test_resume_from_a_checkpoint_is_exact(model, tmp_path):
     assert straight.controller.steps == controller.steps
     assert straight.controller._epsilon() == controller._epsilon()
     assert straight.controller.rng.bit_generator.state == controller.rng.bit_generator.state
-    assert straight.controller.policy.model_id == controller.policy.model_id
+    assert straight.controller.policy.model_id == controller.policy.onnx_policy.model_id
     assert_same_arrays(straight.controller.get_state()[0], controller.get_state()[0], "controller state")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.reward import FORWARD, RewardConfig, nearest_obstacle, reward
+from controller.learning.reward import FORWARD, RewardConfig, nearest_obstacle, reward
 
 
 def _ranges(close_column: int, close: float = 0.3) -> np.ndarray:
@@ -81,7 +81,7 @@ def test_new_ground_adds_its_reward_per_cell_and_a_contact_earns_none():
 
 
 def test_the_env_pays_for_each_cell_first_visited_and_training_carries_the_value():
-    from hil_sim.env import EnvConfig, ExplorationEnv
+    from hil_sim.world.env import EnvConfig, ExplorationEnv
     from training.config import TrainConfig, TrainConfigError
     from training.train import env_config
 
@@ -112,7 +112,7 @@ def test_the_env_pays_for_each_cell_first_visited_and_training_carries_the_value
 
 
 def test_learning_on_the_robot_uses_the_reward_the_model_was_trained_with():
-    from controller.reward import trained_reward
+    from controller.learning.reward import trained_reward
     from training.config import TrainConfig
 
     ahead = TrainConfig(proximity_columns=(20, 60), side_distance=0.35, new_cell_reward=0.5).to_json()
@@ -130,10 +130,10 @@ def test_the_learning_core_takes_the_models_reward_unless_told(tmp_path):
 
     import onnx
 
-    from controller.config import ControllerConfig
-    from controller.model import read_weights
-    from controller.online_state import LearningCore, OnlineConfig
-    from controller.policy import QPolicy
+    from controller.core.config import ControllerConfig
+    from controller.policy.contract import read_weights
+    from controller.learning.learning_core import LearningCore, OnlineConfig
+    from controller.policy.onnx_policy import QPolicy
     from tests.controller_fixtures import write_model
 
     config = ControllerConfig()

@@ -11,10 +11,10 @@ import math
 import numpy as np
 import pytest
 
-from controller.config import ControllerConfig
-from controller.core import Controller
+from controller.core.config import ControllerConfig
+from controller.core.controller import Controller
 from controller.errors import UserInputError
-from controller.ros_params import (
+from controller.ros.parameters import (
     DOCKING_PARAMS,
     SPECS,
     apply_runtime_config,

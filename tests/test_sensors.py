@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller.perception import PerceptionConfig, band_minimum
-from hil_sim.config import CameraConfig, DepthNoise, IRConfig, WorldConfig
-from hil_sim.sensors import apply_depth_model, linearise_depth
-from hil_sim.world import World
+from controller.perception.fusion import PerceptionConfig, band_minimum
+from hil_sim.world.config import CameraConfig, DepthNoise, IRConfig, WorldConfig
+from hil_sim.world.sensors import apply_depth_model, linearise_depth
+from hil_sim.world.physics import World
 from tests.worlds import box_room, east_face, expected_band_min
 
 NO_NOISE = WorldConfig(camera=CameraConfig(noise=DepthNoise(enabled=False)), ir=IRConfig(noise_enabled=False))
@@ -135,7 +135,7 @@ def test_dock_seen_only_near_in_view_and_unoccluded(room_world):
 
 
 def test_dock_occluded_by_a_box():
-    from hil_sim.maps import Box
+    from hil_sim.world.maps import Box
 
     grid = box_room(extra=(Box(1.375, 2.0, 0.125, 0.25, 0.8),))
     world = World(NO_NOISE, grid)
@@ -147,7 +147,7 @@ def test_dock_occluded_by_a_box():
 
 
 def test_camera_config_rejects_bad_values():
-    from hil_sim.config import ConfigError
+    from hil_sim.world.config import ConfigError
 
     for kwargs, needle in [({"hfov_deg": -5.0}, "hfov_deg"), ({"width": 0}, "width"),
                            ({"min_range": 6.0}, "max_range"), ({"pitch_deg": float("nan")}, "pitch_deg")]:

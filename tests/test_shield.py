@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.reward import FORWARD, LEFT, RIGHT
-from controller.shield import ShieldConfig, shield
+from controller.learning.reward import FORWARD, LEFT, RIGHT
+from controller.safety.shield import ShieldConfig, shield
 
 CFG = ShieldConfig(stop_distance=0.35)
 CLEAR = np.full(80, 3.0, dtype=np.float32)

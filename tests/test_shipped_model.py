@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.config import ControllerConfig
-from controller.core import Controller
-from controller.policy import QPolicy
-from controller.readings import BatteryReading, DepthReading, RangeReading, Readings
+from controller.core.config import ControllerConfig
+from controller.core.controller import Controller
+from controller.policy.onnx_policy import QPolicy
+from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "mmqn.onnx"
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.stack import MEMORY_SIZES, StateStack, stack_frames
+from controller.perception.stack import MEMORY_SIZES, StateStack, stack_frames
 
 
 def frame(value: float, columns: int = 80) -> np.ndarray:

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import torch
 
-from controller.model import ModelError
-from controller.policy import QPolicy
-from controller.replay import Batch
+from controller.policy.contract import ModelError
+from controller.policy.onnx_policy import QPolicy
+from controller.learning.replay import Batch
 from training.config import TrainConfig, TrainConfigError
 from training.dqn import QNetwork, td_loss
 from training.export import export, load_run
@@ -89,7 +89,7 @@ def test_export_parity_and_the_controller_accepts_it(tiny_run, tmp_path):
     run, _ = tiny_run
     report = export(run, tmp_path / "m.onnx")
     assert report.random_max_abs <= 1e-5 and report.recorded_max_abs <= 1e-5
-    from controller.config import ControllerConfig
+    from controller.core.config import ControllerConfig
 
     policy = QPolicy.load(tmp_path / "m.onnx", ControllerConfig(memory_frames=5).expected_contract())
     assert policy.metadata.model_id == report.model_id

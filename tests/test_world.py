@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hil_sim.battery import (STATUS_CHARGING, STATUS_DISCHARGING, STATUS_FULL, BatteryState, battery_reading,
+from hil_sim.world.battery import (STATUS_CHARGING, STATUS_DISCHARGING, STATUS_FULL, BatteryState, battery_reading,
                              battery_step, initial_battery)
-from hil_sim.config import BatteryConfig, ConfigError, RobotConfig, WorldConfig
-from hil_sim.world import World
+from hil_sim.world.config import BatteryConfig, ConfigError, RobotConfig, WorldConfig
+from hil_sim.world.physics import World
 from tests.worlds import box_room, east_face
 
 

@@ -4,8 +4,8 @@ The shipped model drives a held-out map it never saw, with movable boxes (absent
 training maps) that jump to new places halfway through. Three arms, the same seeds, maps and
 starts: `frozen` (greedy, ε = 0, as deployed), `frozen_eps` (the same weights with the online
 arm's ε = 0.1: the price of exploring, without learning) and `online` (ε = 0.1 and the robot's
-own learning runtime, controller/online.py, in its deterministic mode). The world is the
-gymnasium env (hil_sim/env.py) driven in-process through the same Controller as the robot;
+own learning runtime, controller/learning/runtime.py, in its deterministic mode). The world is the
+gymnasium env (hil_sim/world/env.py) driven in-process through the same Controller as the robot;
 the reward per step reported is the env's, the function training optimised (the model's own,
 from its metadata).
 """
@@ -21,17 +21,17 @@ from typing import Any
 
 import numpy as np
 
-from controller.config import ControllerConfig
-from controller.core import Controller
-from controller.model import check_model_file, read_weights
-from controller.online import OnlineRuntime
-from controller.online_state import OnlineConfig
-from controller.policy import QPolicy
-from controller.readings import BatteryReading, DepthReading, RangeReading, Readings
-from controller.reward import LEFT, RewardConfig, trained_reward
-from hil_sim.config import MovingObstacles, WorldConfig
-from hil_sim.env import EnvConfig, ExplorationEnv, decode_ir
-from hil_sim.maps import HELDOUT_SEEDS, MapConfig
+from controller.core.config import ControllerConfig
+from controller.core.controller import Controller
+from controller.policy.contract import check_model_file, read_weights
+from controller.learning.runtime import OnlineRuntime
+from controller.learning.learning_core import OnlineConfig
+from controller.policy.onnx_policy import QPolicy
+from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
+from controller.learning.reward import LEFT, RewardConfig, trained_reward
+from hil_sim.world.config import MovingObstacles, WorldConfig
+from hil_sim.world.env import EnvConfig, ExplorationEnv, decode_ir
+from hil_sim.world.maps import HELDOUT_SEEDS, MapConfig
 
 ARMS = ("frozen", "frozen_eps", "online")
 FAMILIES = ("rooms", "cluttered", "paper", "corridors", "dead_ends")

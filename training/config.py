@@ -13,10 +13,10 @@ from dataclasses import asdict, dataclass, fields
 
 from controller import validation
 from controller.errors import UserInputError
-from controller.perception import PerceptionConfig
-from controller.reward import RewardConfig
-from controller.stack import MEMORY_SIZES
-from hil_sim.env import ALL_FAMILIES
+from controller.perception.fusion import PerceptionConfig
+from controller.learning.reward import RewardConfig
+from controller.perception.stack import MEMORY_SIZES
+from hil_sim.world.env import ALL_FAMILIES
 
 
 class TrainConfigError(UserInputError):
@@ -43,8 +43,8 @@ class TrainConfig:
     huber_delta: float = 1.0
     double_dqn: bool = False               # choose a' with the online net, value it with the target
     n_step: int = 1                        # rewards summed over n steps before bootstrapping
-    turn_commitment: bool = True           # as the controller drives (controller.policy.commit_turn)
-    proximity_columns: tuple[int, ...] = (0, 80)   # the reward's "closer than 0.5 m" looks here (reward.py)
+    turn_commitment: bool = True           # as the controller drives (controller.policy.onnx_policy.commit_turn)
+    proximity_columns: tuple[int, ...] = (0, 80)   # the reward's "closer than 0.5 m" looks here (controller/learning/reward.py)
     side_distance: float = 0.0             # and outside them, closer than this is penalised (0: never)
     new_cell_reward: float = 0.0           # per 0.25 m cell first visited in the episode (0: the paper's reward)
     grad_clip: float = 10.0

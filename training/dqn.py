@@ -1,6 +1,6 @@
 """DQN as the paper gives it (cleanrl's dqn.py shape): the Q-network and one update.
 
-Layers are named fc0, fc1, ... like the ONNX initializers (controller/model.py), with
+Layers are named fc0, fc1, ... like the ONNX initializers (controller/policy/contract.py), with
 torch.nn.Linear's [out, in] weights, so weights cross between torch, ONNX and the
 robot's numpy learner without a transpose.
 """
@@ -14,7 +14,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from controller.replay import Batch
+from controller.learning.replay import Batch
 
 
 class QNetwork(nn.Module):

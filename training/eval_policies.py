@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.config import ControllerConfig
-from controller.policy import QPolicy
-from controller.reactive import ReactivePolicy
-from hil_sim.env import ALL_FAMILIES, EnvConfig, ExplorationEnv
-from hil_sim.maps import HELDOUT_SEEDS
+from controller.core.config import ControllerConfig
+from controller.policy.onnx_policy import QPolicy
+from controller.policy.reactive import ReactivePolicy
+from hil_sim.world.env import ALL_FAMILIES, EnvConfig, ExplorationEnv
+from hil_sim.world.maps import HELDOUT_SEEDS
 from training.evaluate import Policy, run_episode
 from training.pipeline import ObservationPipeline
 
@@ -58,7 +58,7 @@ def _contract_for(path: Path):
     """The contract of the model's own memory size: eval compares models of any size."""
     import onnx
 
-    from controller.model import PROP_PREFIX
+    from controller.policy.contract import PROP_PREFIX
 
     props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
     memory = int(props.get(PROP_PREFIX + "memory_frames", "5"))

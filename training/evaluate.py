@@ -11,12 +11,12 @@ from dataclasses import dataclass
 
 import torch
 
-from controller.near_field import NearField
-from controller.policy import commit_turn
-from controller.reward import FORWARD
-from controller.shield import shield_perceived
-from hil_sim.env import EnvConfig, ExplorationEnv
-from hil_sim.maps import HELDOUT_SEEDS
+from controller.safety.near_field import NearField
+from controller.policy.onnx_policy import commit_turn
+from controller.learning.reward import FORWARD
+from controller.safety.shield import shield_perceived
+from hil_sim.world.env import EnvConfig, ExplorationEnv
+from hil_sim.world.maps import HELDOUT_SEEDS
 from training.pipeline import ObservationPipeline
 
 Policy = Callable[[ObservationPipeline], int]
@@ -98,6 +98,6 @@ def evaluate_greedy(q: torch.nn.Module, config, episodes: int, steps: int) -> li
 
 
 def _controller(config):
-    from controller.config import ControllerConfig
+    from controller.core.config import ControllerConfig
 
     return ControllerConfig(memory_frames=config.memory_frames)

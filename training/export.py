@@ -15,11 +15,11 @@ import onnx
 import onnxruntime as ort
 import torch
 
-from controller.config import ControllerConfig
+from controller.core.config import ControllerConfig
 from controller.errors import UserInputError
-from controller.model import INPUT_NAME, OUTPUT_NAME, build_metadata, build_q_network, save_model
-from controller.policy import QPolicy
-from controller.replay import FrameReplay
+from controller.policy.contract import INPUT_NAME, OUTPUT_NAME, build_metadata, build_q_network, save_model
+from controller.policy.onnx_policy import QPolicy
+from controller.learning.replay import FrameReplay
 from training.checkpoint import load_checkpoint
 from training.config import TrainConfig
 from training.dqn import QNetwork
@@ -43,7 +43,7 @@ def load_run(run_dir: Path) -> tuple[TrainConfig, QNetwork, FrameReplay]:
     width = controller.expected_contract().width
     q = QNetwork(width, config.hidden)
     q.load_state_dict({k[2:]: torch.from_numpy(v) for k, v in weights.items() if k.startswith("q.")})
-    replay = FrameReplay(config.replay_size, config.memory_frames, controller.perception.columns)
+    replay = FrameReplay(config.replay_size, config.memory_frames, controller.perception.fusion.columns)
     replay.set_state(replay_state)
     return config, q.eval(), replay
 

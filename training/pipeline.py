@@ -1,7 +1,7 @@
 """The env's raw observations through the robot's own perception: one code path.
 
-Filtered fusion (`controller.perceiver.Perceiver`) and the short-term memory
-(`controller.stack.StateStack`), exactly as `controller.core.Controller` runs them, so a
+Filtered fusion (`controller.perception.perceiver.Perceiver`) and the short-term memory
+(`controller.perception.stack.StateStack`), exactly as `controller.core.controller.Controller` runs them, so a
 policy trained here sees on the robot the states it was trained on.
 """
 
@@ -9,19 +9,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.config import ControllerConfig
-from controller.perceiver import Perceiver
-from controller.stack import StateStack
-from hil_sim.env import decode_ir
+from controller.core.config import ControllerConfig
+from controller.perception.perceiver import Perceiver
+from controller.perception.stack import StateStack
+from hil_sim.world.env import decode_ir
 
 
 class ObservationPipeline:
     def __init__(self, memory_frames: int, controller: ControllerConfig, ir_max_range: float) -> None:
         self.controller = controller
-        self.perceiver = Perceiver(controller.perception, controller.column_filter, controller.range_filter,
+        self.perceiver = Perceiver(controller.perception.fusion, controller.column_filter, controller.range_filter,
                                    controller.control_period_s)
-        self.stack = StateStack(memory_frames, controller.perception.columns)
-        self.scale = np.float32(1.0 / controller.perception.max_range)  # the exported observation_scale
+        self.stack = StateStack(memory_frames, controller.perception.fusion.columns)
+        self.scale = np.float32(1.0 / controller.perception.fusion.max_range)  # the exported observation_scale
         self._ir_max = ir_max_range
         self._t = 0.0
 

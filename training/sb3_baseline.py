@@ -12,8 +12,8 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from controller.config import ControllerConfig
-from hil_sim.env import ExplorationEnv
+from controller.core.config import ControllerConfig
+from hil_sim.world.env import ExplorationEnv
 from training.config import TrainConfig
 from training.eval_policies import Candidate
 from training.evaluate import Policy

@@ -22,12 +22,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from controller.config import ControllerConfig
-from controller.policy import EpsilonSchedule, commit_turn, epsilon_greedy
-from controller.replay import FrameReplay
-from controller.stack import stack_frames
-from hil_sim.env import EnvConfig, ExplorationEnv
-from hil_sim.maps import TRAIN_SEEDS
+from controller.core.config import ControllerConfig
+from controller.policy.onnx_policy import EpsilonSchedule, commit_turn, epsilon_greedy
+from controller.learning.replay import FrameReplay
+from controller.perception.stack import stack_frames
+from hil_sim.world.env import EnvConfig, ExplorationEnv
+from hil_sim.world.maps import TRAIN_SEEDS
 from training.checkpoint import load_checkpoint, restore_rng, rng_state, save_checkpoint
 from training.config import TrainConfig
 from training.dqn import QNetwork, dqn_update, load_optimizer_state_arrays, optimizer_state_arrays

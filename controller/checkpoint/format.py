@@ -1,7 +1,7 @@
 """The on-disk format of the robot's checkpoints (DESIGN §7): names, encoding, manifest, checks.
 
 Pure functions over bytes and dicts, and the few disk primitives (a synced write, a directory
-fsync) that `checkpoint_store.py` composes into an atomic save. A
+fsync) that `store.py` composes into an atomic save. A
 checkpoint is a directory `ckpt-<8-digit sequence>/` holding one `<group>.npz` per group of
 arrays, `meta.json` (counters, ε step, RNG state, mode: JSON only) and `manifest.json`, which
 names every other file with its size and sha256. Arrays are read back with

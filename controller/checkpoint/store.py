@@ -1,4 +1,4 @@
-"""The robot's crash-safe checkpoint store (DESIGN §7); the format is in checkpoint_format.py.
+"""The robot's crash-safe checkpoint store (DESIGN §7); the format is in format.py beside it.
 
 A save builds the checkpoint in `.tmp-ckpt-<seq>-*/` inside the store directory, writes and
 fsyncs every file (the manifest last), fsyncs that directory, renames it to `ckpt-<seq>/`,
@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from controller.checkpoint_format import (
+from controller.checkpoint.format import (
     FORMAT_VERSION, LATEST, LATEST_TEMP, MANIFEST, MAX_MANIFEST_BYTES, META, TEMP_PREFIX, WRITER_LOCK,
     DamagedCheckpoint, Expected, build_manifest, check_content, check_groups, check_manifest, check_size,
     checkpoint_name, decode_meta, decode_npz, encode_meta, encode_npz, file_size, fsync_directory,
@@ -301,8 +301,8 @@ class _FileLock:
 def paper_checkpoint(rng: np.random.Generator) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, Any]]:
     """What the robot saves with memory 5: a full replay of 10,000 frames and the paper
     network's online and target weights with Adam's two moments (float32)."""
-    from controller.learner import NumpyDQN
-    from controller.replay import FrameReplay
+    from controller.learning.learner import NumpyDQN
+    from controller.learning.replay import FrameReplay
 
     sizes = (400, 512, 256, 3)
     weights = [(rng.standard_normal((n_out, n_in), dtype=np.float32) * np.float32(n_in ** -0.5),

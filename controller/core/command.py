@@ -1,5 +1,5 @@
 """What one control step returns (Command), hands to online learning (StepSample) and asks
-of the wheels (Drive): the controller core's value types (controller/core.py)."""
+of the wheels (Drive): the controller core's value types (controller/core/controller.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controller.modes import Event, Mode, Transition
+from controller.mission.modes import Event, Mode, Transition
 
 
 @dataclass(frozen=True)
@@ -30,11 +30,11 @@ class Command:
 
 
 class StepSample(NamedTuple):
-    """What online learning needs from one step (controller/online.py): no copies, no work.
+    """What online learning needs from one step (controller/learning/runtime.py): no copies, no work.
 
     `frame` is the perception vector pushed onto the memory stack (metres), None on a fault
     step (nothing pushed). `depth`/`ir` are the raw latest readings the env's reward is
-    computed from (the unfiltered fused minimum, as hil_sim/env.py does). `contact` is a
+    computed from (the unfiltered fused minimum, as hil_sim/world/env.py does). `contact` is a
     fresh bumper press now: the collision term of the reward."""
     frame: np.ndarray | None
     action: int | None            # the action driven (after turn commitment and the shield)

@@ -9,15 +9,15 @@ import math
 from dataclasses import dataclass, field
 
 from controller import validation
-from controller.docking import DockingConfig
+from controller.mission.docking import DockingConfig
 from controller.errors import UserInputError
-from controller.kalman import ColumnFilterConfig, RangeFilterConfig
-from controller.model import ExpectedContract
-from controller.modes import ModeConfig
-from controller.near_field import NearFieldConfig
-from controller.perception import PerceptionConfig
-from controller.shield import ShieldConfig
-from controller.stack import MEMORY_SIZES
+from controller.perception.kalman import ColumnFilterConfig, RangeFilterConfig
+from controller.policy.contract import ExpectedContract
+from controller.mission.modes import ModeConfig
+from controller.safety.near_field import NearFieldConfig
+from controller.perception.fusion import PerceptionConfig
+from controller.safety.shield import ShieldConfig
+from controller.perception.stack import MEMORY_SIZES
 
 
 class ControllerConfigError(UserInputError):
@@ -62,7 +62,7 @@ class ControllerConfig:
     docking_timeout_s: float = 120.0      # DOCKING in all (every attempt): HUMAN_ASSIST
     robot_radius: float = 0.175           # m, centre to bumper: the docked pose and the dock exception
     undock_distance: float = 0.3          # m reversed off the dock before turning away
-    near_field_memory_s: float = 3.0      # the shield remembers close returns this long (0: off; near_field.py)
+    near_field_memory_s: float = 3.0      # the shield remembers close returns this long (0: off; controller/safety/near_field.py)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     column_filter: ColumnFilterConfig = field(default_factory=ColumnFilterConfig)
     range_filter: RangeFilterConfig = field(default_factory=RangeFilterConfig)

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from controller import docking
-from controller.command import Command, Drive, StepSample
-from controller.config import ControllerConfig, ControllerConfigError
-from controller.modes import (
+from controller.mission import docking
+from controller.core.command import Command, Drive, StepSample
+from controller.core.config import ControllerConfig, ControllerConfigError
+from controller.mission.modes import (
     Event,
     Mode,
     ModeInputs,
@@ -25,17 +25,17 @@ from controller.modes import (
     initial_mode_state,
     step_mode,
 )
-from controller.near_field import NearField
-from controller.perceiver import Perceiver
-from controller.perception import Perception
-from controller.policy import (
+from controller.safety.near_field import NearField
+from controller.perception.perceiver import Perceiver
+from controller.perception.fusion import Perception
+from controller.policy.onnx_policy import (
     DEPLOY_EPSILON,
     EpsilonSchedule,
     QPolicy,
     commit_turn,
     epsilon_greedy,
 )
-from controller.readings import (
+from controller.perception.readings import (
     BatteryReading,
     BumperReading,
     DepthReading,
@@ -49,9 +49,9 @@ from controller.readings import (
     dock_problem,
     range_problem,
 )
-from controller.reward import LEFT
-from controller.shield import shield_perceived
-from controller.stack import StateStack
+from controller.learning.reward import LEFT
+from controller.safety.shield import shield_perceived
+from controller.perception.stack import StateStack
 
 ACTION_NAMES = ("left", "right", "forward")
 
@@ -78,7 +78,7 @@ class Controller:
         self._near = NearField(config.near_field_config())   # close returns out of view, for the shield
         self._modes = config.mode_config()
         self._docking_cfg = config.docking_config()
-        self._docking: docking.DockingState | None = None   # one mission's attempts (controller/docking.py)
+        self._docking: docking.DockingState | None = None   # one mission's attempts (controller/mission/docking.py)
         self._transition: Transition | None = None          # the last one, for diagnostics
         self._velocities = config.action_velocities()
         self._scale = np.float32(policy.metadata.observation_scale)
@@ -262,7 +262,7 @@ class Controller:
         return began
 
     def _dock_drive(self, now: float) -> Drive:
-        """controller/docking.py decides; the charging contacts (BatteryState) end DOCKING."""
+        """controller/mission/docking.py decides; the charging contacts (BatteryState) end DOCKING."""
         if self._docking is None:
             self._docking = docking.begin(None, now, self._docking_cfg)
         track = self._tracks["dock"]
@@ -308,7 +308,7 @@ class Controller:
                 "docking": {} if d is None else {"phase": d.phase.value, "attempt": d.attempt,
                                                  "failures": "; ".join(d.failures)}}
 
-    # -- state for checkpoints (controller/online.py) --------------------------------------
+    # -- state for checkpoints (controller/learning/runtime.py) --------------------------------------
     # Arrays for a .npz (non-finite times such as -inf stay exact there) and JSON for the rest.
 
     _MODE_TIMES = ("entered_at", "started_at", "last_dock_seen", "last_charging")

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from controller.replay import Batch
+from controller.learning.replay import Batch
 
 Weights = list[tuple[np.ndarray, np.ndarray]]
 

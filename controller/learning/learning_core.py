@@ -1,6 +1,6 @@
 """The learning half of on-robot learning: transitions, replay, DQN updates, swaps, rollbacks.
 
-`LearningCore` is single-threaded and deterministic: the runtime (controller/online.py) calls
+`LearningCore` is single-threaded and deterministic: the runtime (controller/learning/runtime.py) calls
 it inline (synchronous mode) or from its worker thread. It owns the replay, the learner and
 the models; the control thread only ever receives finished, checked QPolicy objects through
 the `offer` callback. Its whole state goes into a checkpoint (`get_state` / `set_state`).
@@ -16,20 +16,20 @@ from typing import Any
 
 import numpy as np
 
-from controller.config import ControllerConfig
-from controller.core import StepSample
-from controller.learner import LearnerConfig, NumpyDQN, Weights
-from controller.online_swap import (
+from controller.core.config import ControllerConfig
+from controller.core.controller import StepSample
+from controller.learning.learner import LearnerConfig, NumpyDQN, Weights
+from controller.learning.model_swap import (
     PerformanceWatch,
     SwapConfig,
     build_candidate,
     default_max_abs_q,
     try_candidate,
 )
-from controller.perception import PerceptionConfig, perceive
-from controller.policy import EpsilonSchedule, PolicyConfig, QPolicy
-from controller.replay import Batch, FrameReplay
-from controller.reward import RewardConfig, nearest_obstacle, reward, trained_reward
+from controller.perception.fusion import PerceptionConfig, perceive
+from controller.policy.onnx_policy import EpsilonSchedule, PolicyConfig, QPolicy
+from controller.learning.replay import Batch, FrameReplay
+from controller.learning.reward import RewardConfig, nearest_obstacle, reward, trained_reward
 
 STATE_VERSION = 1
 
@@ -72,12 +72,12 @@ class OnlineConfig:
 
 
 def nearest_range(depth: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig, reward_cfg: RewardConfig) -> float:
-    """The reward's distance, as hil_sim/env.py computes it: on the unfiltered fusion."""
+    """The reward's distance, as hil_sim/world/env.py computes it: on the unfiltered fusion."""
     return nearest_obstacle(perceive(depth, ir, cfg).ranges, reward_cfg)
 
 
 def transition_reward(action: int, sample: StepSample, perception: PerceptionConfig, cfg: RewardConfig) -> float:
-    """DESIGN §1's reward (controller/reward.py, training's function) for `action`, given where it led."""
+    """DESIGN §1's reward (controller/learning/reward.py, training's function) for `action`, given where it led."""
     assert sample.depth is not None and sample.ir is not None
     return reward(action, nearest_range(sample.depth, sample.ir, perception, cfg), sample.contact, cfg)
 
@@ -127,12 +127,12 @@ class LearningCore:
     def __init__(self, config: OnlineConfig, controller: ControllerConfig, base: QPolicy, weights: Weights,
                  offer: Offer, logger: logging.Logger) -> None:
         self.config = config
-        self.perception = controller.perception
+        self.perception = controller.perception.fusion
         self.contract = controller.expected_contract()
         self.base = base
         self.offer = offer
         self.log = logger
-        self.replay = FrameReplay(config.replay_size, controller.memory_frames, controller.perception.columns)
+        self.replay = FrameReplay(config.replay_size, controller.memory_frames, controller.perception.fusion.columns)
         self.learner = NumpyDQN(_copy(weights), config.learner)
         self.rng = np.random.default_rng(config.seed)
         self.shadow = ShadowRing(config.swap.shadow_size, base.width)

@@ -20,15 +20,15 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from controller.model import (
+from controller.policy.contract import (
     ExpectedContract,
     ModelError,
     ModelMetadata,
     build_metadata,
     build_q_network,
 )
-from controller.policy import PolicyConfig, QPolicy
-from controller.replay import Batch
+from controller.policy.onnx_policy import PolicyConfig, QPolicy
+from controller.learning.replay import Batch
 
 Weights = list[tuple[np.ndarray, np.ndarray]]
 

@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from controller.stack import stack_frames
+from controller.perception.stack import stack_frames
 
 
 class Batch(NamedTuple):

@@ -8,7 +8,7 @@ The control thread only adopts a finished policy between steps, records what the
 (`Controller.sample`) and puts it on a queue: it never waits for an update, a candidate
 model or a checkpoint write. A worker thread (asynchronous mode, the robot's) turns the
 samples into transitions, updates the numpy DQN, builds and checks candidate ONNX models
-(controller/online_swap.py) and writes checkpoints. Inference always goes through
+(controller/learning/model_swap.py) and writes checkpoints. Inference always goes through
 onnxruntime. `synchronous=True` does the same work inline, in order: the update for a
 transition is applied before the next step and swaps happen at fixed update counts, so a run
 is a deterministic function of its seed and inputs. Exact resume is defined (and tested) on
@@ -29,18 +29,18 @@ from typing import Any
 
 import numpy as np
 
-from controller.checkpoint_store import (
+from controller.checkpoint.store import (
     CheckpointError,
     CheckpointStore,
     LoadedCheckpoint,
 )
-from controller.config import ControllerConfig
-from controller.core import Command, Controller
-from controller.learner import Weights
-from controller.modes import Event
-from controller.online_state import LearningCore, OnlineConfig
-from controller.policy import QPolicy
-from controller.readings import Readings
+from controller.core.config import ControllerConfig
+from controller.core.controller import Command, Controller
+from controller.learning.learner import Weights
+from controller.mission.modes import Event
+from controller.learning.learning_core import LearningCore, OnlineConfig
+from controller.policy.onnx_policy import QPolicy
+from controller.perception.readings import Readings
 
 FORMAT = 1
 _STOP = object()
@@ -75,8 +75,8 @@ class OnlineRuntime:
 
     def attach(self, controller: Controller) -> None:
         """The controller it learns for; starts the worker (asynchronous mode)."""
-        if controller.policy.model_id != self.core.base.model_id:
-            raise ValueError(f"controller policy {controller.policy.model_id}: expected the runtime's base "
+        if controller.policy.onnx_policy.model_id != self.core.base.model_id:
+            raise ValueError(f"controller policy {controller.policy.onnx_policy.model_id}: expected the runtime's base "
                              f"model {self.core.base.model_id}")
         self.controller = controller
         controller.epsilon_schedule = self.config.epsilon
@@ -130,12 +130,12 @@ class OnlineRuntime:
         if self._offered is not None:     # a checked model from the worker: adopted between steps
             with self._offer_lock:
                 policy, self._offered = self._offered[0], None
-            controller.policy = policy
+            controller.policy.onnx_policy = policy
         command = controller.step(readings, now)
         sample = controller.sample
         assert sample is not None
         if sample.learning or self._was_learning:
-            state = None if sample.frame is None else controller.stack.state * self._scale
+            state = None if sample.frame is None else controller.perception.stack.state * self._scale
             self._submit(("sample", sample, state))
         if self._last_periodic is None:
             self._last_periodic = now
@@ -279,8 +279,8 @@ def measure_learning_step(steps: int = 1000, rate_hz: float = 50.0, hidden: tupl
     import json
     import tempfile
 
-    from controller.model import build_metadata, build_q_network, save_model
-    from controller.readings import BatteryReading, DepthReading, RangeReading
+    from controller.policy.contract import build_metadata, build_q_network, save_model
+    from controller.perception.readings import BatteryReading, DepthReading, RangeReading
 
     config = ControllerConfig(learning=True)
     contract = config.expected_contract()

@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from controller import validation
-from controller.shield import ShieldConfig, ahead_blocked
+from controller.safety.shield import ShieldConfig, ahead_blocked
 
 
 class Phase(str, Enum):
@@ -108,7 +108,7 @@ class DockPose(NamedTuple):
 
 
 class Surroundings(NamedTuple):
-    """The shield's inputs this step (controller/shield.py), for the dock exception."""
+    """The shield's inputs this step (controller/safety/shield.py), for the dock exception."""
     ranges: np.ndarray            # fused perception vector, metres
     unknown: np.ndarray           # per column: no information
     ir_centre: float              # REP 117

@@ -119,7 +119,7 @@ class ModeInputs:
     dock_visible: bool            # a fresh, accepted detected_dock_pose
     fault: str | None = None      # why the robot must stop now (stale sensor, non-finite Q-values, ...)
     dock_held: bool = False       # out of view but not lost: the docking's blind final phases
-    dock_failed: bool = False     # the docking behaviour spent its attempts (controller/docking.py)
+    dock_failed: bool = False     # the docking behaviour spent its attempts (controller/mission/docking.py)
 
 
 @dataclass(frozen=True)

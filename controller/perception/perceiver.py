@@ -12,14 +12,14 @@ import math
 
 import numpy as np
 
-from controller.kalman import (
+from controller.perception.kalman import (
     ColumnEstimate,
     ColumnFilter,
     ColumnFilterConfig,
     RangeFilter,
     RangeFilterConfig,
 )
-from controller.perception import (
+from controller.perception.fusion import (
     Perception,
     PerceptionConfig,
     band_minimum,

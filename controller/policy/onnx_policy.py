@@ -17,7 +17,7 @@ import onnx
 import onnxruntime as ort
 
 from controller.errors import UserInputError
-from controller.model import (
+from controller.policy.contract import (
     IN_MEMORY,
     INPUT_NAME,
     OUTPUT_NAME,

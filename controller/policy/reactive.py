@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.reward import FORWARD, LEFT, RIGHT
+from controller.learning.reward import FORWARD, LEFT, RIGHT
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Image, Range
 from std_msgs.msg import Bool, Header
 
-from controller.readings import BatteryReading, BumperReading, DockReading
+from controller.perception.readings import BatteryReading, BumperReading, DockReading
 
 # encoding -> (little-endian dtype, what one unit is)
 DEPTH_ENCODINGS: dict[str, np.dtype] = {"32FC1": np.dtype("<f4"), "16UC1": np.dtype("<u2")}

@@ -1,4 +1,4 @@
-"""The ROS 2 controller node (DESIGN §3): a thin adapter over controller.core.Controller.
+"""The ROS 2 controller node (DESIGN §3): a thin adapter over controller.core.controller.Controller.
 
 Subscriptions only convert and store the latest reading; one timer on the node's clock
 (ROS time under use_sim_time) steps the controller and publishes exactly one cmd_vel per
@@ -43,17 +43,17 @@ try:   # Jazzy's name; Humble only has rclpy.qos_event (deprecated, with a warni
 except ImportError:  # pragma: no cover - Humble
     from rclpy.qos_event import PublisherEventCallbacks, SubscriptionEventCallbacks
 
-from controller import ros_conversions as rc
-from controller.checkpoint_store import CheckpointStore
-from controller.core import Command, Controller, check_policy_matches
+from controller.ros import conversions as rc
+from controller.checkpoint.store import CheckpointStore
+from controller.core.controller import Command, Controller, check_policy_matches
 from controller.errors import UserInputError
-from controller.model import check_model_file, read_weights
-from controller.modes import Mode
-from controller.online import OnlineRuntime
-from controller.online_state import OnlineConfig
-from controller.policy import PolicyConfig, QPolicy
-from controller.readings import DepthReading, RangeReading, Readings, dock_frame_problem
-from controller.ros_params import (
+from controller.policy.contract import check_model_file, read_weights
+from controller.mission.modes import Mode
+from controller.learning.runtime import OnlineRuntime
+from controller.learning.learning_core import OnlineConfig
+from controller.policy.onnx_policy import PolicyConfig, QPolicy
+from controller.perception.readings import DepthReading, RangeReading, Readings, dock_frame_problem
+from controller.ros.parameters import (
     PARAMS,
     SPECS,
     apply_runtime_config,

@@ -14,17 +14,17 @@ from pathlib import Path
 from typing import Any
 
 from controller import validation
-from controller.config import ControllerConfig
-from controller.core import Controller
+from controller.core.config import ControllerConfig
+from controller.core.controller import Controller
 from controller.errors import UserInputError
-from controller.modes import Mode
+from controller.mission.modes import Mode
 
 _DEFAULTS = ControllerConfig()
 
 
 def default_model_path() -> Path:
     """The shipped model, found from the package, not the working directory."""
-    return Path(__file__).resolve().parent.parent / "models" / "mmqn.onnx"
+    return Path(__file__).resolve().parents[2] / "models" / "mmqn.onnx"
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.reward import FORWARD, LEFT, RIGHT
+from controller.learning.reward import FORWARD, LEFT, RIGHT
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,7 @@ def freer_turn(ranges: np.ndarray, cfg: ShieldConfig) -> int:
 def shield(action: int, ranges: np.ndarray, unknown: np.ndarray, ir_centre: float, ir_centre_valid: bool,
            cfg: ShieldConfig, depth_return: bool = True, beside: int | None = None,
            ir_return: bool = True) -> ShieldDecision:
-    """`beside`: controller.near_field's turn away from something remembered in the path that
+    """`beside`: controller.safety.near_field's turn away from something remembered in the path that
     no sensor sees now (None: nothing there)."""
     if action != FORWARD:
         return ShieldDecision(action, False, "")
@@ -79,7 +79,7 @@ def shield(action: int, ranges: np.ndarray, unknown: np.ndarray, ir_centre: floa
 
 def shield_perceived(action: int, perceiver, perception, cfg: ShieldConfig,
                      beside: int | None = None) -> ShieldDecision:
-    """shield() on what a controller.perceiver.Perceiver holds now: `perception` (its fused
+    """shield() on what a controller.perception.perceiver.Perceiver holds now: `perception` (its fused
     ranges), the filtered centre IR, and whether the newest depth frame and the newest centre
     IR reading measured anything ahead. The controller core and the evaluation both call this."""
     ir_centre = float(perceiver.ir[1])

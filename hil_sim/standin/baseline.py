@@ -18,8 +18,8 @@ class BaselineResult:
 def reactive_baseline(family: str, map_seed: int, steps: int, seed: int = 0) -> BaselineResult:
     """The reactive rule from the map's own start (as the HIL stand-in starts) for `steps`
     control periods, through the env and the controller's perception."""
-    from controller.reactive import ReactivePolicy
-    from hil_sim.env import EnvConfig, ExplorationEnv
+    from controller.policy.reactive import ReactivePolicy
+    from hil_sim.world.env import EnvConfig, ExplorationEnv
 
     config = EnvConfig(families=(family,), map_seeds=range(map_seed, map_seed + 1), max_episode_steps=steps,
                        random_start=False)

@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from hil_sim.dock_site import format_pose
-from hil_sim.hil_launch import (
+from hil_sim.world.dock_site import format_pose
+from hil_sim.standin.launch import (
     REPO_MODEL,
     Process,
     controller_command,
@@ -52,7 +52,7 @@ def start_in_view(world: Any, rng: np.random.Generator, near: float = 0.8, far: 
                   ) -> tuple[float, float, float]:
     """A free pose `near`-`far` m in front of the dock, within 60 deg of its normal, facing it
     within 20 deg, from which the world's detector sees the dock."""
-    from hil_sim.maps import is_pose_free
+    from hil_sim.world.maps import is_pose_free
 
     dock = world.grid.dock
     for _ in range(2000):
@@ -70,9 +70,9 @@ def start_in_view(world: Any, rng: np.random.Generator, near: float = 0.8, far: 
 
 def trial_starts(cfg: TrialConfig) -> list[tuple[float, float, float]]:
     """One seeded start per attempt (seed first_seed + k), drawn in a pybullet world of the map."""
-    from hil_sim.config import WorldConfig
-    from hil_sim.maps import generate_map
-    from hil_sim.world import World
+    from hil_sim.world.config import WorldConfig
+    from hil_sim.world.maps import generate_map
+    from hil_sim.world.physics import World
 
     wc = WorldConfig(family=cfg.family)
     with World(wc, generate_map(cfg.family, cfg.map_seed, wc.map)) as world:
@@ -100,7 +100,7 @@ def outcome(summary: dict[str, Any]) -> dict[str, Any]:
 
 def run_attempt(cfg: TrialConfig, seed: int, start: tuple[float, float, float], domain: int, work: Path
                 ) -> dict[str, Any]:
-    from controller.config import ControllerConfig
+    from controller.core.config import ControllerConfig
 
     work.mkdir(parents=True, exist_ok=True)
     env = ros_environment(domain)

@@ -1,6 +1,6 @@
 """Faults on a schedule, from the command line: `SENSOR:KIND:START-END` in sim seconds.
 
-The random faults of `hil_sim.faults` (the training env's) are drawn per reading; a HIL
+The random faults of `hil_sim.world.faults` (the training env's) are drawn per reading; a HIL
 test needs them at known times instead, so each fault here holds for a window. The
 kinds are the world's, on a schedule:
 
@@ -25,7 +25,7 @@ from enum import Enum
 from typing import Any, Generic, TypeVar
 
 from controller.errors import UserInputError
-from hil_sim.faults import Delivery
+from hil_sim.world.faults import Delivery
 
 SENSORS = ("depth", "ir", "battery", "dock", "bumper")
 FORM = "SENSOR:KIND:START-END (KIND dropout, frozen, nan, inf or latency=SECONDS) or SENSOR:dead:START"

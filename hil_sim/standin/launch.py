@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import IO
 
 FASTDDS_PROFILE = Path(__file__).with_name("fastdds_shm.xml")
-REPO_MODEL = Path(__file__).resolve().parent.parent / "models" / "mmqn.onnx"
+REPO_MODEL = Path(__file__).resolve().parents[2] / "models" / "mmqn.onnx"
 DOMAIN_RANGE = (1, 101)   # Fast DDS's ports fit domains 0-101 on Linux; 0 is everyone's default
 _COUNTER = itertools.count()
 LOCK_DIR = Path(tempfile.gettempdir()) / "mmqn-ros-domains"

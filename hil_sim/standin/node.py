@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 
 from controller.errors import UserInputError
-from hil_sim.config import WorldConfig
-from hil_sim.coverage import CoverageTracker
-from hil_sim.dock_site import dock_alignment, place_dock
-from hil_sim.hil_clock import (
+from hil_sim.world.config import WorldConfig
+from hil_sim.world.coverage import CoverageTracker
+from hil_sim.world.dock_site import dock_alignment, place_dock
+from hil_sim.standin.clock import (
     REAL_RATES,
     ClockMode,
     DriverHold,
@@ -36,17 +36,17 @@ from hil_sim.hil_clock import (
     to_ns,
     to_s,
 )
-from hil_sim.hil_config import HilConfig, Stop
-from hil_sim.hil_sensors import SensorPublisher
-from hil_sim.hil_summary import (
+from hil_sim.standin.config import HilConfig, Stop
+from hil_sim.standin.sensors import SensorPublisher
+from hil_sim.standin.summary import (
     RunStats,
     render_run_png,
     run_title,
     write_json,
     write_trace,
 )
-from hil_sim.maps import generate_map, split_of
-from hil_sim.world import World
+from hil_sim.world.maps import generate_map, split_of
+from hil_sim.world.physics import World
 
 DISCOVERY_SETTLE_S = 1.0
 
@@ -68,8 +68,8 @@ class HilNode:
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import String
 
-        from controller import ros_conversions as rc
-        from hil_sim import hil_sensors
+        from controller.ros import conversions as rc
+        from hil_sim.standin import sensors as hil_sensors
 
         self.rc = rc
         self.config = config
@@ -184,7 +184,7 @@ class Run:
         self.recorder = None
         try:
             if config.record is not None:
-                from hil_sim.hil_record import Recorder
+                from hil_sim.standin.record import Recorder
 
                 self.recorder = Recorder(config.record)
             self.node = HilNode(config, self.world, self.stats, self.recorder)

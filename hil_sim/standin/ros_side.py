@@ -14,7 +14,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
-from hil_sim.hil_launch import ros_environment
+from hil_sim.standin.launch import ros_environment
 
 
 class RosSide:

@@ -1,7 +1,7 @@
 """The robot's driver messages built from the pybullet world, through the fault schedule.
 
 What a Kinect/Astra OpenNI driver, three IR range publishers and a Kobuki base driver
-would send, via controller/ros_conversions.py (the functions the controller reads them
+would send, via controller/ros/conversions.py (the functions the controller reads them
 back with). No rclpy node here: `SensorFrame` is a list of (topic, message) to publish.
 """
 
@@ -12,18 +12,18 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from controller import ros_conversions as rc
-from controller.readings import BatteryReading as ControllerBattery
-from controller.readings import BumperReading, DockReading
-from hil_sim.battery import STATUS_CHARGING, STATUS_FULL, BatteryReading
-from hil_sim.fault_schedule import (
+from controller.ros import conversions as rc
+from controller.perception.readings import BatteryReading as ControllerBattery
+from controller.perception.readings import BumperReading, DockReading
+from hil_sim.world.battery import STATUS_CHARGING, STATUS_FULL, BatteryReading
+from hil_sim.standin.fault_schedule import (
     FaultKind,
     ScheduledFault,
     ScheduledStream,
     corrupt_value,
     for_sensor,
 )
-from hil_sim.world import World
+from hil_sim.world.physics import World
 
 IR_TOPICS = ("ir/left", "ir/center", "ir/right")
 IR_FOV = math.radians(25.0)          # a Sharp GP2Y0A02's beam is narrow; only the REP 117 bounds matter

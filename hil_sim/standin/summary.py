@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from controller.validation import is_number
-from hil_sim.maps import GridMap
+from hil_sim.world.maps import GridMap
 
 
 def percentiles(values: Sequence[float], qs: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float | None]:
@@ -79,7 +79,7 @@ class DockingTally:
 
 
 def parse_transition(text: str, start_time_s: float) -> dict[str, Any] | None:
-    """A `~/mode_transition` JSON (controller/node.py) with its time as seconds since the run
+    """A `~/mode_transition` JSON (controller/ros/node.py) with its time as seconds since the run
     began; None for anything else (a different controller's format is not ours to fail on)."""
     try:
         t = json.loads(text)
@@ -269,7 +269,7 @@ MODE_COLOURS = {"EXPLORING": "#1f3fbf", "LOW_BATTERY": "#bcbd22", "SEEKING_DOCK"
 
 def dock_outline(x: float, y: float, yaw: float) -> np.ndarray:
     """The dock body's corners (closed) from its face centre and outward normal, map metres."""
-    from hil_sim.world import DOCK_DEPTH, DOCK_WIDTH
+    from hil_sim.world.physics import DOCK_DEPTH, DOCK_WIDTH
 
     n, t = np.array([math.cos(yaw), math.sin(yaw)]), np.array([-math.sin(yaw), math.cos(yaw)])
     face = np.array([x, y])
@@ -319,7 +319,7 @@ def render_run_png(grid: GridMap, path: Path, *, trajectory: Sequence[tuple[floa
     (its body, facing its outward normal) and a cross where each collision began; with modes,
     a close-up of the dock under the legend, where the docking's few decimetres show.
 
-    hil_sim.map_render draws the map but has no collision markers, so this draws its own
+    hil_sim.world.map_render draws the map but has no collision markers, so this draws its own
     (the same colours, matplotlib's object API with the Agg canvas: no pyplot state).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from hil_sim.config import BatteryConfig
+from hil_sim.world.config import BatteryConfig
 
 # sensor_msgs/BatteryState power_supply_status constants.
 STATUS_UNKNOWN = 0

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil_sim.config import CameraConfig
-from hil_sim.maps import GridMap, footprint_cells
-from hil_sim.sensors import camera_pose, pixel_rays
+from hil_sim.world.config import CameraConfig
+from hil_sim.world.maps import GridMap, footprint_cells
+from hil_sim.world.sensors import camera_pose, pixel_rays
 
 
 class CoverageTracker:

@@ -13,10 +13,10 @@ import math
 import numpy as np
 from scipy import ndimage
 
-from controller.config import ControllerConfig
-from hil_sim.config import ConfigError
-from hil_sim.maps import DockSite, GridMap, centre_clearance, is_pose_free
-from hil_sim.world import DOCK_DEPTH, DOCK_WIDTH, wrap_angle
+from controller.core.config import ControllerConfig
+from hil_sim.world.config import ConfigError
+from hil_sim.world.maps import DockSite, GridMap, centre_clearance, is_pose_free
+from hil_sim.world.physics import DOCK_DEPTH, DOCK_WIDTH, wrap_angle
 
 APPROACH_M = 0.5        # free space checked in front of the docked pose: the docking's staging distance
 _STEP = 0.02            # m between the points a footprint or a line is checked at

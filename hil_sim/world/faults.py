@@ -12,7 +12,7 @@ from typing import Generic, TypeVar
 
 import numpy as np
 
-from hil_sim.config import SensorFaults
+from hil_sim.world.config import SensorFaults
 
 T = TypeVar("T")
 

@@ -1,6 +1,6 @@
 """Layout generators for the map families, in cells: a walls mask and box rectangles.
 
-Pure functions of a seeded generator; `hil_sim.maps.generate_map` turns their output
+Pure functions of a seeded generator; `hil_sim.world.maps.generate_map` turns their output
 into a GridMap. Every generator leaves passages of at least PASSAGE_M (3 cells).
 """
 

@@ -22,7 +22,7 @@ import numpy as np
 from scipy import ndimage
 
 from controller.errors import UserInputError
-from hil_sim import map_layouts as layouts
+from hil_sim.world import layouts
 
 TRAIN_SEEDS: range = range(0, 10_000)
 HELDOUT_SEEDS: range = range(10_000, 10_100)
@@ -414,6 +414,6 @@ def generate_map(family: MapFamily | str, seed: int, config: MapConfig = MapConf
 def render_map_png(grid: GridMap, path: str | os.PathLike, *, trajectory: np.ndarray | None = None,
                    visited: np.ndarray | None = None, seen: np.ndarray | None = None,
                    movable: Sequence[Box] | None = None, title: str | None = None) -> None:
-    """Write a PNG of the map (see hil_sim.map_render; matplotlib is imported only when drawing)."""
-    from hil_sim.map_render import render_map_png as _render
+    """Write a PNG of the map (see hil_sim.world.map_render; matplotlib is imported only when drawing)."""
+    from hil_sim.world.map_render import render_map_png as _render
     _render(grid, path, trajectory=trajectory, visited=visited, seen=seen, movable=movable, title=title)

@@ -14,16 +14,16 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from hil_sim import sensors
-from hil_sim.battery import (
+from hil_sim.world import sensors
+from hil_sim.world.battery import (
     BatteryReading,
     BatteryState,
     battery_reading,
     battery_step,
     initial_battery,
 )
-from hil_sim.config import ConfigError, WorldConfig
-from hil_sim.maps import Box, GridMap, is_pose_free, sample_free_pose
+from hil_sim.world.config import ConfigError, WorldConfig
+from hil_sim.world.maps import Box, GridMap, is_pose_free, sample_free_pose
 
 DOCK_WIDTH = 0.3
 DOCK_DEPTH = 0.1

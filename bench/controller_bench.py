@@ -13,9 +13,9 @@ import numpy as np
 from bench.report import Result, result, timings
 from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
+from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
 from controller.policy.contract import build_metadata, build_q_network, save_model
 from controller.policy.onnx_policy import QPolicy
-from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
 
 PAPER_LAYERS = (512, 256)
 SMALL_LAYERS = (128, 64)   # 0.24 MB of weights against the paper's 1.35 MB: what the weights cost in the step

@@ -13,8 +13,8 @@ from bench.controller_bench import paper_weights
 from bench.report import Result, result, timings
 from controller.checkpoint.store import measure_checkpoint
 from controller.learning.learner import NumpyDQN
-from controller.learning.runtime import measure_learning_step
 from controller.learning.replay import Batch
+from controller.learning.runtime import measure_learning_step
 
 WIDTH = 400
 

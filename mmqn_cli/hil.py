@@ -97,9 +97,9 @@ def check_map_options(family: str, map_seed: int) -> None:
 
 def build_config(args: argparse.Namespace):
     """The HilConfig for these arguments, or a UserInputError naming the bad one."""
-    from hil_sim.standin.fault_schedule import parse_faults
     from hil_sim.standin.clock import ClockMode
     from hil_sim.standin.config import HilConfig
+    from hil_sim.standin.fault_schedule import parse_faults
     from hil_sim.standin.record import check_writable
     from hil_sim.standin.sensors import DepthFormat
 

@@ -11,10 +11,17 @@ from hypothesis import strategies as st
 
 from controller.core.config import ControllerConfig, ControllerConfigError
 from controller.core.controller import Controller
-from controller.policy.contract import ModelError
-from controller.mission.modes import Mode
-from controller.perception.readings import BatteryReading, BumperReading, DepthReading, DockReading, RangeReading, Readings
 from controller.learning.reward import FORWARD, LEFT
+from controller.mission.modes import Mode
+from controller.perception.readings import (
+    BatteryReading,
+    BumperReading,
+    DepthReading,
+    DockReading,
+    RangeReading,
+    Readings,
+)
+from controller.policy.contract import ModelError
 from tests.controller_fixtures import load_policy, write_model
 
 PERIOD = 0.2

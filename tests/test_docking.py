@@ -38,7 +38,6 @@ from controller.mission.docking import (
     wrap,
 )
 from controller.mission.modes import Mode
-from controller.policy.onnx_policy import PolicyConfig, QPolicy
 from controller.perception.readings import (
     BatteryReading,
     BumperReading,
@@ -51,11 +50,12 @@ from controller.perception.readings import (
     dock_frame_problem,
     dock_problem,
 )
+from controller.policy.onnx_policy import PolicyConfig, QPolicy
 from controller.safety.shield import ShieldConfig
+from hil_sim.standin.dock_trials import start_in_view
 from hil_sim.world.battery import STATUS_CHARGING, STATUS_FULL
 from hil_sim.world.config import DockConfig, WorldConfig
 from hil_sim.world.dock_site import dock_alignment
-from hil_sim.standin.dock_trials import start_in_view
 from hil_sim.world.maps import generate_map
 from hil_sim.world.physics import World
 

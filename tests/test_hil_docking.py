@@ -25,10 +25,10 @@ pytest.importorskip("pybullet")
 
 from std_msgs.msg import String
 
-from hil_sim.world.config import WorldConfig
-from hil_sim.world.dock_site import format_pose, start_room_dock
 from hil_sim.standin.launch import REPO_MODEL, Process, mmqn_command, ros_environment
 from hil_sim.standin.summary import read_trace
+from hil_sim.world.config import WorldConfig
+from hil_sim.world.dock_site import format_pose, start_room_dock
 from hil_sim.world.maps import DockSite, generate_map
 from tests.ros_helpers import ros_side, unique_domain_id
 

@@ -10,8 +10,8 @@ import pytest
 
 
 def test_dock_alignment_and_trial_outcome():
-    from hil_sim.world.dock_site import dock_alignment
     from hil_sim.standin.dock_trials import outcome, summarise
+    from hil_sim.world.dock_site import dock_alignment
     from hil_sim.world.maps import DockSite
 
     dock = DockSite(1.0, 2.0, math.pi / 2)                  # facing +y: docked, the robot faces -y

@@ -12,13 +12,6 @@ import numpy as np
 import pytest
 
 from controller.perception.fusion import PerceptionConfig, band_minimum
-from hil_sim.standin.fault_schedule import (
-    FaultKind,
-    FaultSpecError,
-    ScheduledStream,
-    corrupt_value,
-    parse_fault,
-)
 from hil_sim.standin.clock import (
     REAL_RATES,
     DriverHold,
@@ -28,6 +21,13 @@ from hil_sim.standin.clock import (
     StreamRate,
     Velocity,
     to_ns,
+)
+from hil_sim.standin.fault_schedule import (
+    FaultKind,
+    FaultSpecError,
+    ScheduledStream,
+    corrupt_value,
+    parse_fault,
 )
 from hil_sim.standin.sensors import upsample, upsample_index
 from hil_sim.standin.summary import (

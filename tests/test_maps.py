@@ -11,8 +11,22 @@ from hypothesis import strategies as st
 from scipy import ndimage
 
 from hil_sim.world.maps import (
-    HELDOUT_SEEDS, SEED_MAX, TRAIN_SEEDS, Box, DockSite, GridMap, MapConfig, MapError, MapFamily,
-    centre_clearance, footprint_cells, generate_map, is_pose_free, render_map_png, sample_free_pose, split_of,
+    HELDOUT_SEEDS,
+    SEED_MAX,
+    TRAIN_SEEDS,
+    Box,
+    DockSite,
+    GridMap,
+    MapConfig,
+    MapError,
+    MapFamily,
+    centre_clearance,
+    footprint_cells,
+    generate_map,
+    is_pose_free,
+    render_map_png,
+    sample_free_pose,
+    split_of,
 )
 
 SEEDS = (0, 1, 10_050)
@@ -222,7 +236,7 @@ def test_bad_config(kwargs, bad):
 def test_split_of():
     assert [split_of(s) for s in (0, 9_999, 10_000, 10_099, 10_100)] == [
         "train", "train", "heldout", "heldout", "other"]
-    assert TRAIN_SEEDS == range(0, 10_000) and HELDOUT_SEEDS == range(10_000, 10_100)
+    assert range(0, 10_000) == TRAIN_SEEDS and range(10_000, 10_100) == HELDOUT_SEEDS
 
 
 # ---------------------------------------------------------------- geometry on a hand-made map

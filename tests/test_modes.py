@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from controller.mission.modes import (TRANSITIONS, Event, Mode, ModeConfig, ModeInputs, initial_mode_state, step_mode)
+from controller.mission.modes import TRANSITIONS, Event, Mode, ModeConfig, ModeInputs, initial_mode_state, step_mode
 
 CFG = ModeConfig()
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from controller.core.config import ControllerConfig, ControllerConfigError
-from controller.safety.near_field import NearField, NearFieldConfig
 from controller.learning.reward import FORWARD, LEFT, RIGHT
+from controller.safety.near_field import NearField, NearFieldConfig
 from tests.test_core import CLEAR_IR, PERIOD, forward_model, make, readings  # noqa: F401 (fixture)
 
 CLEAR = np.array([np.inf, np.inf, np.inf])

@@ -24,12 +24,12 @@ from sensor_msgs.msg import BatteryState, Image, Range
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
-from controller.ros import conversions as rc
 from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
 from controller.errors import UserInputError
 from controller.mission.modes import Mode
 from controller.perception.readings import BatteryReading
+from controller.ros import conversions as rc
 from controller.ros.parameters import (
     SPECS,
     apply_runtime_config,

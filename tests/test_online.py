@@ -15,11 +15,11 @@ import controller.checkpoint.store as store_module
 from controller.checkpoint.store import CheckpointError, CheckpointStore
 from controller.core.config import ControllerConfig
 from controller.core.controller import StepSample
-from controller.learning.runtime import OnlineRuntime, measure_learning_step
 from controller.learning.learning_core import OnlineConfig, nearest_range
 from controller.learning.model_swap import PerformanceWatch, SwapConfig, shadow_evaluate, try_candidate
-from controller.perception.fusion import PerceptionConfig, perceive
 from controller.learning.reward import RewardConfig, reward
+from controller.learning.runtime import OnlineRuntime, measure_learning_step
+from controller.perception.fusion import PerceptionConfig, perceive
 from tests.controller_fixtures import write_model
 from tests.test_resume_exact import CONFIG, ToyWorld, run, start
 

@@ -18,12 +18,12 @@ import pytest
 from controller.checkpoint.store import CheckpointStore
 from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
-from controller.policy.contract import check_model_file, read_weights
-from controller.learning.runtime import OnlineRuntime
 from controller.learning.learning_core import OnlineConfig
 from controller.learning.model_swap import SwapConfig
-from controller.policy.onnx_policy import EpsilonSchedule, QPolicy
+from controller.learning.runtime import OnlineRuntime
 from controller.perception.readings import BatteryReading, BumperReading, DepthReading, RangeReading, Readings
+from controller.policy.contract import check_model_file, read_weights
+from controller.policy.onnx_policy import EpsilonSchedule, QPolicy
 from tests.controller_fixtures import write_model
 
 PERIOD = 0.2

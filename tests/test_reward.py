@@ -131,8 +131,8 @@ def test_the_learning_core_takes_the_models_reward_unless_told(tmp_path):
     import onnx
 
     from controller.core.config import ControllerConfig
-    from controller.policy.contract import read_weights
     from controller.learning.learning_core import LearningCore, OnlineConfig
+    from controller.policy.contract import read_weights
     from controller.policy.onnx_policy import QPolicy
     from tests.controller_fixtures import write_model
 

@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import BatteryState, Image, Range
 from std_msgs.msg import Bool
 
-from controller.ros import conversions as rc
 from controller.perception.readings import BatteryReading, BumperReading, DockReading
+from controller.ros import conversions as rc
 
 pytestmark = pytest.mark.ros
 

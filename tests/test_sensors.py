@@ -10,8 +10,8 @@ import pytest
 
 from controller.perception.fusion import PerceptionConfig, band_minimum
 from hil_sim.world.config import CameraConfig, DepthNoise, IRConfig, WorldConfig
-from hil_sim.world.sensors import apply_depth_model, linearise_depth
 from hil_sim.world.physics import World
+from hil_sim.world.sensors import apply_depth_model, linearise_depth
 from tests.worlds import box_room, east_face, expected_band_min
 
 NO_NOISE = WorldConfig(camera=CameraConfig(noise=DepthNoise(enabled=False)), ir=IRConfig(noise_enabled=False))

@@ -8,8 +8,8 @@ import numpy as np
 
 from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
-from controller.policy.onnx_policy import QPolicy
 from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
+from controller.policy.onnx_policy import QPolicy
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "mmqn.onnx"
 

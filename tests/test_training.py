@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import torch
 
+from controller.learning.replay import Batch
 from controller.policy.contract import ModelError
 from controller.policy.onnx_policy import QPolicy
-from controller.learning.replay import Batch
 from training.config import TrainConfig, TrainConfigError
 from training.dqn import QNetwork, td_loss
 from training.export import export, load_run

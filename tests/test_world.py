@@ -8,8 +8,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hil_sim.world.battery import (STATUS_CHARGING, STATUS_DISCHARGING, STATUS_FULL, BatteryState, battery_reading,
-                             battery_step, initial_battery)
+from hil_sim.world.battery import (
+    STATUS_CHARGING,
+    STATUS_DISCHARGING,
+    STATUS_FULL,
+    BatteryState,
+    battery_reading,
+    battery_step,
+    initial_battery,
+)
 from hil_sim.world.config import BatteryConfig, ConfigError, RobotConfig, WorldConfig
 from hil_sim.world.physics import World
 from tests.worlds import box_room, east_face

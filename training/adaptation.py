@@ -23,12 +23,12 @@ import numpy as np
 
 from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
-from controller.policy.contract import check_model_file, read_weights
-from controller.learning.runtime import OnlineRuntime
 from controller.learning.learning_core import OnlineConfig
-from controller.policy.onnx_policy import QPolicy
-from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
 from controller.learning.reward import LEFT, RewardConfig, trained_reward
+from controller.learning.runtime import OnlineRuntime
+from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
+from controller.policy.contract import check_model_file, read_weights
+from controller.policy.onnx_policy import QPolicy
 from hil_sim.world.config import MovingObstacles, WorldConfig
 from hil_sim.world.env import EnvConfig, ExplorationEnv, decode_ir
 from hil_sim.world.maps import HELDOUT_SEEDS, MapConfig

@@ -13,8 +13,8 @@ from dataclasses import asdict, dataclass, fields
 
 from controller import validation
 from controller.errors import UserInputError
-from controller.perception.fusion import PerceptionConfig
 from controller.learning.reward import RewardConfig
+from controller.perception.fusion import PerceptionConfig
 from controller.perception.stack import MEMORY_SIZES
 from hil_sim.world.env import ALL_FAMILIES
 

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import torch
 
-from controller.safety.near_field import NearField
-from controller.policy.onnx_policy import commit_turn
 from controller.learning.reward import FORWARD
+from controller.policy.onnx_policy import commit_turn
+from controller.safety.near_field import NearField
 from controller.safety.shield import shield_perceived
 from hil_sim.world.env import EnvConfig, ExplorationEnv
 from hil_sim.world.maps import HELDOUT_SEEDS

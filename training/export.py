@@ -17,9 +17,9 @@ import torch
 
 from controller.core.config import ControllerConfig
 from controller.errors import UserInputError
+from controller.learning.replay import FrameReplay
 from controller.policy.contract import INPUT_NAME, OUTPUT_NAME, build_metadata, build_q_network, save_model
 from controller.policy.onnx_policy import QPolicy
-from controller.learning.replay import FrameReplay
 from training.checkpoint import load_checkpoint
 from training.config import TrainConfig
 from training.dqn import QNetwork

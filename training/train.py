@@ -23,9 +23,9 @@ import numpy as np
 import torch
 
 from controller.core.config import ControllerConfig
-from controller.policy.onnx_policy import EpsilonSchedule, commit_turn, epsilon_greedy
 from controller.learning.replay import FrameReplay
 from controller.perception.stack import stack_frames
+from controller.policy.onnx_policy import EpsilonSchedule, commit_turn, epsilon_greedy
 from hil_sim.world.env import EnvConfig, ExplorationEnv
 from hil_sim.world.maps import TRAIN_SEEDS
 from training.checkpoint import load_checkpoint, restore_rng, rng_state, save_checkpoint

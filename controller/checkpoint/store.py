@@ -38,10 +38,34 @@ from typing import Any
 import numpy as np
 
 from controller.checkpoint.format import (
-    FORMAT_VERSION, LATEST, LATEST_TEMP, MANIFEST, MAX_MANIFEST_BYTES, META, TEMP_PREFIX, WRITER_LOCK,
-    DamagedCheckpoint, Expected, build_manifest, check_content, check_groups, check_manifest, check_size,
-    checkpoint_name, decode_meta, decode_npz, encode_meta, encode_npz, file_size, fsync_directory,
-    os_cause, parse_sequence, read_bytes, remove_path, sha256_hex, write_synced,
+    FORMAT_VERSION,
+    LATEST,
+    LATEST_TEMP,
+    MANIFEST,
+    MAX_MANIFEST_BYTES,
+    META,
+    TEMP_PREFIX,
+    WRITER_LOCK,
+    DamagedCheckpoint,
+    Expected,
+    build_manifest,
+    check_content,
+    check_groups,
+    check_manifest,
+    check_size,
+    checkpoint_name,
+    decode_meta,
+    decode_npz,
+    encode_meta,
+    encode_npz,
+    file_size,
+    fsync_directory,
+    os_cause,
+    parse_sequence,
+    read_bytes,
+    remove_path,
+    sha256_hex,
+    write_synced,
 )
 
 

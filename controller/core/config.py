@@ -9,15 +9,15 @@ import math
 from dataclasses import dataclass, field
 
 from controller import validation
-from controller.mission.docking import DockingConfig
 from controller.errors import UserInputError
-from controller.perception.kalman import ColumnFilterConfig, RangeFilterConfig
-from controller.policy.contract import ExpectedContract
+from controller.mission.docking import DockingConfig
 from controller.mission.modes import ModeConfig
-from controller.safety.near_field import NearFieldConfig
 from controller.perception.fusion import PerceptionConfig
-from controller.safety.shield import ShieldConfig
+from controller.perception.kalman import ColumnFilterConfig, RangeFilterConfig
 from controller.perception.stack import MEMORY_SIZES
+from controller.policy.contract import ExpectedContract
+from controller.safety.near_field import NearFieldConfig
+from controller.safety.shield import ShieldConfig
 
 
 class ControllerConfigError(UserInputError):

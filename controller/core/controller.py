@@ -13,9 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from controller.mission import docking
 from controller.core.command import Command, Drive, StepSample
 from controller.core.config import ControllerConfig, ControllerConfigError
+from controller.learning.reward import LEFT
+from controller.mission import docking
 from controller.mission.modes import (
     Event,
     Mode,
@@ -25,16 +26,8 @@ from controller.mission.modes import (
     initial_mode_state,
     step_mode,
 )
-from controller.safety.near_field import NearField
-from controller.perception.perceiver import Perceiver
 from controller.perception.fusion import Perception
-from controller.policy.onnx_policy import (
-    DEPLOY_EPSILON,
-    EpsilonSchedule,
-    QPolicy,
-    commit_turn,
-    epsilon_greedy,
-)
+from controller.perception.perceiver import Perceiver
 from controller.perception.readings import (
     BatteryReading,
     BumperReading,
@@ -49,9 +42,16 @@ from controller.perception.readings import (
     dock_problem,
     range_problem,
 )
-from controller.learning.reward import LEFT
-from controller.safety.shield import shield_perceived
 from controller.perception.stack import StateStack
+from controller.policy.onnx_policy import (
+    DEPLOY_EPSILON,
+    EpsilonSchedule,
+    QPolicy,
+    commit_turn,
+    epsilon_greedy,
+)
+from controller.safety.near_field import NearField
+from controller.safety.shield import shield_perceived
 
 ACTION_NAMES = ("left", "right", "forward")
 

@@ -26,10 +26,10 @@ from controller.learning.model_swap import (
     default_max_abs_q,
     try_candidate,
 )
-from controller.perception.fusion import PerceptionConfig, perceive
-from controller.policy.onnx_policy import EpsilonSchedule, PolicyConfig, QPolicy
 from controller.learning.replay import Batch, FrameReplay
 from controller.learning.reward import RewardConfig, nearest_obstacle, reward, trained_reward
+from controller.perception.fusion import PerceptionConfig, perceive
+from controller.policy.onnx_policy import EpsilonSchedule, PolicyConfig, QPolicy
 
 STATE_VERSION = 1
 

@@ -20,6 +20,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from controller.learning.replay import Batch
 from controller.policy.contract import (
     ExpectedContract,
     ModelError,
@@ -28,7 +29,6 @@ from controller.policy.contract import (
     build_q_network,
 )
 from controller.policy.onnx_policy import PolicyConfig, QPolicy
-from controller.learning.replay import Batch
 
 Weights = list[tuple[np.ndarray, np.ndarray]]
 

@@ -37,10 +37,10 @@ from controller.checkpoint.store import (
 from controller.core.config import ControllerConfig
 from controller.core.controller import Command, Controller
 from controller.learning.learner import Weights
-from controller.mission.modes import Event
 from controller.learning.learning_core import LearningCore, OnlineConfig
-from controller.policy.onnx_policy import QPolicy
+from controller.mission.modes import Event
 from controller.perception.readings import Readings
+from controller.policy.onnx_policy import QPolicy
 
 FORMAT = 1
 _STOP = object()
@@ -279,8 +279,8 @@ def measure_learning_step(steps: int = 1000, rate_hz: float = 50.0, hidden: tupl
     import json
     import tempfile
 
-    from controller.policy.contract import build_metadata, build_q_network, save_model
     from controller.perception.readings import BatteryReading, DepthReading, RangeReading
+    from controller.policy.contract import build_metadata, build_q_network, save_model
 
     config = ControllerConfig(learning=True)
     contract = config.expected_contract()

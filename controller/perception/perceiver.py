@@ -12,18 +12,18 @@ import math
 
 import numpy as np
 
+from controller.perception.fusion import (
+    Perception,
+    PerceptionConfig,
+    band_minimum,
+    override_with_ir,
+)
 from controller.perception.kalman import (
     ColumnEstimate,
     ColumnFilter,
     ColumnFilterConfig,
     RangeFilter,
     RangeFilterConfig,
-)
-from controller.perception.fusion import (
-    Perception,
-    PerceptionConfig,
-    band_minimum,
-    override_with_ir,
 )
 
 

@@ -43,16 +43,16 @@ try:   # Jazzy's name; Humble only has rclpy.qos_event (deprecated, with a warni
 except ImportError:  # pragma: no cover - Humble
     from rclpy.qos_event import PublisherEventCallbacks, SubscriptionEventCallbacks
 
-from controller.ros import conversions as rc
 from controller.checkpoint.store import CheckpointStore
 from controller.core.controller import Command, Controller, check_policy_matches
 from controller.errors import UserInputError
-from controller.policy.contract import check_model_file, read_weights
-from controller.mission.modes import Mode
-from controller.learning.runtime import OnlineRuntime
 from controller.learning.learning_core import OnlineConfig
-from controller.policy.onnx_policy import PolicyConfig, QPolicy
+from controller.learning.runtime import OnlineRuntime
+from controller.mission.modes import Mode
 from controller.perception.readings import DepthReading, RangeReading, Readings, dock_frame_problem
+from controller.policy.contract import check_model_file, read_weights
+from controller.policy.onnx_policy import PolicyConfig, QPolicy
+from controller.ros import conversions as rc
 from controller.ros.parameters import (
     PARAMS,
     SPECS,

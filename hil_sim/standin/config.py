@@ -8,10 +8,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hil_sim.world.config import BatteryConfig, DockConfig
-from hil_sim.standin.fault_schedule import ScheduledFault
 from hil_sim.standin.clock import ClockMode
+from hil_sim.standin.fault_schedule import ScheduledFault
 from hil_sim.standin.sensors import DepthFormat
+from hil_sim.world.config import BatteryConfig, DockConfig
 
 
 @dataclass(frozen=True)

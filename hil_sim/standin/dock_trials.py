@@ -22,7 +22,6 @@ from typing import Any
 
 import numpy as np
 
-from hil_sim.world.dock_site import format_pose
 from hil_sim.standin.launch import (
     REPO_MODEL,
     Process,
@@ -31,6 +30,7 @@ from hil_sim.standin.launch import (
     private_domain,
     ros_environment,
 )
+from hil_sim.world.dock_site import format_pose
 
 CONTROLLER_WAIT_S = 60.0      # wall seconds for the node to load its model and appear
 

@@ -22,9 +22,6 @@ from typing import Any
 import numpy as np
 
 from controller.errors import UserInputError
-from hil_sim.world.config import WorldConfig
-from hil_sim.world.coverage import CoverageTracker
-from hil_sim.world.dock_site import dock_alignment, place_dock
 from hil_sim.standin.clock import (
     REAL_RATES,
     ClockMode,
@@ -45,6 +42,9 @@ from hil_sim.standin.summary import (
     write_json,
     write_trace,
 )
+from hil_sim.world.config import WorldConfig
+from hil_sim.world.coverage import CoverageTracker
+from hil_sim.world.dock_site import dock_alignment, place_dock
 from hil_sim.world.maps import generate_map, split_of
 from hil_sim.world.physics import World
 

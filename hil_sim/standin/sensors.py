@@ -12,10 +12,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from controller.ros import conversions as rc
 from controller.perception.readings import BatteryReading as ControllerBattery
 from controller.perception.readings import BumperReading, DockReading
-from hil_sim.world.battery import STATUS_CHARGING, STATUS_FULL, BatteryReading
+from controller.ros import conversions as rc
 from hil_sim.standin.fault_schedule import (
     FaultKind,
     ScheduledFault,
@@ -23,6 +22,7 @@ from hil_sim.standin.fault_schedule import (
     corrupt_value,
     for_sensor,
 )
+from hil_sim.world.battery import STATUS_CHARGING, STATUS_FULL, BatteryReading
 from hil_sim.world.physics import World
 
 IR_TOPICS = ("ir/left", "ir/center", "ir/right")

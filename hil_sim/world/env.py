@@ -15,8 +15,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from controller.perception.fusion import Perception, PerceptionConfig, perceive
 from controller.learning.reward import RewardConfig, nearest_obstacle, reward
+from controller.perception.fusion import Perception, PerceptionConfig, perceive
 from hil_sim.world.config import ConfigError, WorldConfig
 from hil_sim.world.coverage import CoverageTracker
 from hil_sim.world.faults import Delivery, FaultInjector, nan_array

@@ -25,7 +25,7 @@ def paper_weights(width: int, seed: int = 0, layers: tuple[int, ...] = PAPER_LAY
     rng = np.random.default_rng(seed)
     sizes = (width, *layers, 3)
     return [(rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32), np.zeros(o, np.float32))
-            for i, o in zip(sizes[:-1], sizes[1:])]
+            for i, o in zip(sizes[:-1], sizes[1:], strict=False)]
 
 
 def _model(directory: Path, config: ControllerConfig, layers: tuple[int, ...] = PAPER_LAYERS) -> tuple[Path, list]:
@@ -123,7 +123,7 @@ def _filterpy_step(frame_band: np.ndarray):
         filters.append(kf)
 
     def one() -> None:
-        for kf, z in zip(filters, frame_band):
+        for kf, z in zip(filters, frame_band, strict=False):
             kf.predict()
             kf.update(z)
     return one

@@ -69,7 +69,7 @@ class _Side:
 
     def publish_sensors(self, t: float) -> float:
         rc = self.rc
-        for pub, value in zip(self.ir, (np.inf, 1.2, np.inf)):
+        for pub, value in zip(self.ir, (np.inf, 1.2, np.inf), strict=False):
             pub.publish(rc.value_to_range(value, t, "ir", 0.1, 1.5, 0.1))
         from controller.perception.readings import BatteryReading
 

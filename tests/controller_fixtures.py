@@ -16,7 +16,7 @@ def random_weights(width: int, hidden: tuple[int, ...] = (32, 16), seed: int = 0
     rng = np.random.default_rng(seed)
     sizes = (width, *hidden, 3)
     layers = []
-    for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=False):
         w = rng.normal(0.0, 1.0 / np.sqrt(fan_in), size=(fan_out, fan_in)).astype(np.float32)
         layers.append((w, np.zeros(fan_out, dtype=np.float32)))
     if bias_forward:

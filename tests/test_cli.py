@@ -78,9 +78,9 @@ def test_demo_report_shows_a_docking_cycle():
     modes = ["EXPLORING", "LOW_BATTERY", "SEEKING_DOCK", "DOCKING", "CHARGING", "UNDOCKING", "EXPLORING"]
     times = [0.0, 22.6, 22.8, 31.6, 54.2, 85.0, 92.0, 240.0]
     s = {"mode_transitions": [{"t": t, "from": a, "to": b, "reason": "why", "battery": 0.2}
-                              for t, a, b in zip(times[1:], modes, modes[1:])],
+                              for t, a, b in zip(times[1:], modes, modes[1:], strict=False)],
          "path_segments": [{"mode": m, "start_s": t0, "end_s": t1, "distance_m": 1.0, "from": [0, 0], "to": [1, 0]}
-                           for m, t0, t1 in zip(modes, times, times[1:])],
+                           for m, t0, t1 in zip(modes, times, times[1:], strict=False)],
          "docking": {"dockings": 1, "docked_s": 31.0, "battery_min": 0.175, "battery_max": 0.8014,
                      "dock_present": True, "dock_pose": [7.125, 9.65, -1.5708], "dock_placed": "--dock-pose"}}
     text = "\n".join(docking_lines(s))

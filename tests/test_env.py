@@ -75,11 +75,11 @@ def rollout(seed: int, steps: int = 60):
 def test_seeded_reset_is_reproducible_and_seeds_differ():
     a, ra, ia = rollout(11)
     b, rb, ib = rollout(11)
-    assert all(np.array_equal(x, y, equal_nan=True) for x, y in zip(a, b)) and ra == rb
+    assert all(np.array_equal(x, y, equal_nan=True) for x, y in zip(a, b, strict=False)) and ra == rb
     assert (ia["map_family"], ia["map_seed"]) == (ib["map_family"], ib["map_seed"])
     assert ia["coverage"] == ib["coverage"]
     c, _, _ = rollout(12)
-    assert not all(np.array_equal(x, y) for x, y in zip(a[:3], c[:3]))
+    assert not all(np.array_equal(x, y) for x, y in zip(a[:3], c[:3], strict=False))
 
 
 def test_observation_encodes_no_return_as_zero():

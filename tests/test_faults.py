@@ -34,7 +34,7 @@ def test_latency_delays_by_the_configured_time():
 def test_frozen_frames_repeat_the_last_reading():
     out = run(SensorFaults(frozen=0.05, frozen_steps=4))
     values = [d.value[0] for d in out if d is not None]
-    repeats = sum(1 for a, b in zip(values, values[1:]) if a == b)
+    repeats = sum(1 for a, b in zip(values, values[1:], strict=False) if a == b)
     assert repeats > 50
 
 

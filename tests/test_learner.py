@@ -42,7 +42,7 @@ def test_gradients_match_torch(double, discounts):
     loss.backward()
     ours_loss, grads = loss_and_gradients(q.numpy_weights(), target.numpy_weights(), b, cfg)
     assert ours_loss == pytest.approx(loss.item(), rel=1e-5)
-    for (gw, gb), layer in zip(grads, q.layers.values()):
+    for (gw, gb), layer in zip(grads, q.layers.values(), strict=False):
         assert rel(gw, layer.weight.grad.numpy()) < 1e-5
         assert rel(gb, layer.bias.grad.numpy()) < 1e-5
 
@@ -55,7 +55,7 @@ def test_clipping_matches_torch():
     norm = clip_global_norm(grads, 0.05)
     torch_norm = torch.nn.utils.clip_grad_norm_(q.parameters(), 0.05)
     assert norm == pytest.approx(float(torch_norm), rel=1e-5)
-    for (gw, _), layer in zip(grads, q.layers.values()):
+    for (gw, _), layer in zip(grads, q.layers.values(), strict=False):
         assert rel(gw, layer.weight.grad.numpy()) < 1e-5
 
 
@@ -84,10 +84,10 @@ def test_optimizer_steps_match_torch(dtype, tolerance):
         b = _as(batch(rng), dtype)
         torch_loss = dqn_update(q, target, optimizer, b, cfg.gamma, cfg.huber_delta, cfg.grad_clip)
         assert ours.update(b) == pytest.approx(torch_loss, rel=1e-5)
-    for (w, bias), layer in zip(ours.online, q.layers.values()):
+    for (w, bias), layer in zip(ours.online, q.layers.values(), strict=False):
         assert rel(w, layer.weight.detach().numpy()) < tolerance
         assert rel(bias, layer.bias.detach().numpy()) < tolerance
-    for (mw, _), layer in zip(ours.m, q.layers.values()):
+    for (mw, _), layer in zip(ours.m, q.layers.values(), strict=False):
         assert rel(mw, optimizer.state[layer.weight]["exp_avg"].numpy()) < max(tolerance, 1e-5)
 
 
@@ -98,7 +98,7 @@ def test_state_round_trip_and_refusal():
     state = learner.get_state()
     other = NumpyDQN(q.numpy_weights())
     other.set_state(state)
-    assert other.steps == 1 and all(np.array_equal(a[0], b[0]) for a, b in zip(other.online, learner.online))
+    assert other.steps == 1 and all(np.array_equal(a[0], b[0]) for a, b in zip(other.online, learner.online, strict=False))
     broken = dict(state, **{"m.fc0.weight": np.full_like(state["m.fc0.weight"], np.nan)})
     before = other.get_state()
     with pytest.raises(ValueError, match="m.fc0.weight"):

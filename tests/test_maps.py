@@ -159,7 +159,7 @@ def test_rooms_has_several_rooms(maps, seed):
     for m, c in ((occ, closed), (occ.T, closed.T)):
         for i, line in enumerate(m):
             edges = np.flatnonzero(np.diff(np.r_[1, line.astype(int), 1]))
-            for a, b in zip(edges[::2], edges[1::2]):
+            for a, b in zip(edges[::2], edges[1::2], strict=False):
                 if b - a <= 4:
                     c[i, a:b] = True
     _, n_rooms = ndimage.label(~closed)
@@ -268,9 +268,9 @@ def test_is_pose_free_small():
 def test_footprint_cells_small():
     g = small_map()
     rows, cols = footprint_cells(g, 0.625, 0.625, 0.1)  # centred in cell (2, 2), inside it
-    assert list(zip(rows, cols)) == [(2, 2)]
+    assert list(zip(rows, cols, strict=False)) == [(2, 2)]
     rows, cols = footprint_cells(g, 0.5, 0.5, 0.1)      # on a cell corner: the four cells around it
-    assert sorted(zip(rows.tolist(), cols.tolist())) == [(1, 1), (1, 2), (2, 1), (2, 2)]
+    assert sorted(zip(rows.tolist(), cols.tolist(), strict=False)) == [(1, 1), (1, 2), (2, 1), (2, 2)]
     rows, cols = footprint_cells(g, 0.1, 0.1, 1.0)      # clipped to the map
     assert rows.min() >= 0 and cols.min() >= 0 and rows.max() < g.rows and cols.max() < g.cols
     with pytest.raises(MapError):
@@ -294,7 +294,7 @@ def test_centre_clearance_small():
 def test_footprint_cells_property(x, y, r):
     g = small_map()
     rows, cols = footprint_cells(g, x, y, r)
-    cells = set(zip(rows.tolist(), cols.tolist()))
+    cells = set(zip(rows.tolist(), cols.tolist(), strict=False))
     assert g.world_to_cell(x, y) in cells
     res = g.resolution
     for i in range(g.rows):

@@ -140,7 +140,7 @@ def test_read_weights_returns_what_was_built(tiny):
     model, _, weights = tiny
     back = read_weights(model)
     assert len(back) == len(weights)
-    for (w, b), (w2, b2) in zip(weights, back):
+    for (w, b), (w2, b2) in zip(weights, back, strict=False):
         np.testing.assert_array_equal(w, w2)
         np.testing.assert_array_equal(b, b2)
         assert w2.dtype == np.float32 and w2.flags.writeable

@@ -82,7 +82,7 @@ class Sensors:
         t = self.side.now() if stamp is None else stamp
         if depth:
             self.depth.publish(rc.depth_to_image(OPEN_MM, t, "camera", "16UC1", row_padding=4))
-            for pub, frame in zip(self.ir, ("ir_left", "ir_center", "ir_right")):
+            for pub, frame in zip(self.ir, ("ir_left", "ir_center", "ir_right"), strict=False):
                 pub.publish(rc.value_to_range(math.inf, t, frame, 0.04, 0.8, 0.1))
         self.battery.publish(rc.reading_to_battery(BatteryReading(0.9, False, -1.0, t)))
 

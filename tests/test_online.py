@@ -147,7 +147,7 @@ def test_a_worse_window_after_a_swap_rolls_back(model):
     core._judge_trial()
     assert core.counters["rollbacks"] == 1 and controller.policy.onnx_policy.model_id == base
     assert "rolled back" in core.reason and "reward per step fell" in core.reason
-    assert all(np.array_equal(w, gw) for (w, _), (gw, _) in zip(core.learner.online, core.good_weights))
+    assert all(np.array_equal(w, gw) for (w, _), (gw, _) in zip(core.learner.online, core.good_weights, strict=False))
     assert runtime.diagnostics(0.0)["learner"]["rollbacks"] == 1
 
 

@@ -81,7 +81,7 @@ def test_fusion_is_always_finite_and_in_range(depth, ir):
     assert np.all((p.ranges >= 0.0) & (p.ranges <= CFG.max_range))
     # unknown columns hold the depth maximum, and an IR override is never unknown
     assert np.all(p.ranges[p.unknown] == CFG.max_range)
-    for (c0, c1), r in zip(CFG.ir_sections, ir.tolist()):
+    for (c0, c1), r in zip(CFG.ir_sections, ir.tolist(), strict=False):
         if r == -np.inf or (np.isfinite(r) and r < CFG.ir_threshold):
             assert not p.unknown[c0:c1].any()
             assert np.all(p.ranges[c0:c1] == max(0.0 if r == -np.inf else r, 0.0))

@@ -331,7 +331,7 @@ def test_parity_with_torch_sequential(paper):
     net = torch.nn.Sequential(torch.nn.Linear(400, 512), torch.nn.ReLU(), torch.nn.Linear(512, 256),
                               torch.nn.ReLU(), torch.nn.Linear(256, 3))
     with torch.no_grad():
-        for layer, (w, b) in zip([net[0], net[2], net[4]], weights):
+        for layer, (w, b) in zip([net[0], net[2], net[4]], weights, strict=False):
             layer.weight.copy_(torch.from_numpy(w))
             layer.bias.copy_(torch.from_numpy(b))
         x = states(400, 256, seed=4)

@@ -36,7 +36,7 @@ def test_sampled_stacks_equal_the_state_stack(n):
     replay = FrameReplay(1000, n, columns=4)
     expected = fill(replay, [7, 2, 12, 1, 9])
     batch = replay.sample(256, np.random.default_rng(0))
-    for s, r, nxt in zip(batch.states, batch.rewards, batch.next_states):
+    for s, r, nxt in zip(batch.states, batch.rewards, batch.next_states, strict=False):
         want_s, want_n = expected[float(r)]
         np.testing.assert_array_equal(s, want_s)
         np.testing.assert_array_equal(nxt, want_n)
@@ -55,7 +55,7 @@ def test_ring_overwrites_oldest_and_stays_consistent():
     expected = fill(replay, [30, 30, 30])
     assert len(replay) == 49
     batch = replay.sample(400, np.random.default_rng(2))
-    for _s, r, nxt in zip(batch.states, batch.rewards, batch.next_states):
+    for _s, r, nxt in zip(batch.states, batch.rewards, batch.next_states, strict=False):
         want_s, want_n = expected[float(r)]
         np.testing.assert_array_equal(nxt[-4:], want_n[-4:])
 
@@ -69,7 +69,7 @@ def test_terminal_flag_and_checkpoint_round_trip(tmp_path):
     with np.load(path, allow_pickle=False) as data:
         other.set_state(dict(data))
     a, b = replay.sample(32, np.random.default_rng(3)), other.sample(32, np.random.default_rng(3))
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=False):
         np.testing.assert_array_equal(x, y)
     with pytest.raises(ValueError, match="expected"):
         FrameReplay(64, 3, columns=4).set_state(replay.get_state())
@@ -108,7 +108,7 @@ def test_n_step_returns_by_hand():
         102.0: (1.0, 103.0, 0.5),
     }
     seen = set()
-    for s, r, nxt, d in zip(batch.states, batch.rewards, batch.next_states, batch.discounts):
+    for s, r, nxt, d in zip(batch.states, batch.rewards, batch.next_states, batch.discounts, strict=False):
         ret, next_value, discount = want[float(s[0])]
         assert r == pytest.approx(ret) and nxt[0] == next_value and d == pytest.approx(discount)
         seen.add(float(s[0]))

@@ -102,7 +102,7 @@ def test_the_env_pays_for_each_cell_first_visited_and_training_carries_the_value
     paper, new = rewards(RewardConfig())
     novel, same = rewards(RewardConfig(new_cell_reward=0.5))
     assert same == new and sum(new) > 0                      # the start faces open floor for a few steps
-    assert novel == pytest.approx([r + 0.5 * n for r, n in zip(paper, new)])
+    assert novel == pytest.approx([r + 0.5 * n for r, n in zip(paper, new, strict=False)])
     config = TrainConfig(new_cell_reward=0.5)
     assert env_config(config).reward.new_cell_reward == 0.5
     old = config.to_json().replace(', "new_cell_reward": 0.5', "")          # a run saved before the field

@@ -74,9 +74,6 @@ def test_matches_a_list_model(n, values):
     model: list[float] = []
     for v in values:
         state = s.push(np.array([v, -v], dtype=np.float32))
-        if not model:
-            model = [v] * max(n, 1)
-        else:
-            model = model[1:] + [v]
+        model = [v] * max(n, 1) if not model else model[1:] + [v]
         expected = np.array([[x, -x] for x in model], dtype=np.float32).reshape(-1)
         np.testing.assert_array_equal(state, expected)

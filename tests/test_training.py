@@ -68,7 +68,7 @@ def test_short_run_logs_checkpoints_and_is_seeded(tiny_run, tmp_path):
     assert again.steps == TINY.total_steps
     _, q1, _ = load_run(run)
     _, q2, _ = load_run(tmp_path / "again")
-    for a, b in zip(q1.numpy_weights(), q2.numpy_weights()):
+    for a, b in zip(q1.numpy_weights(), q2.numpy_weights(), strict=False):
         np.testing.assert_array_equal(a[0], b[0])
 
 

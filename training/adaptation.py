@@ -181,14 +181,14 @@ def plot(runs: list[dict[str, Any]], cfg: AdaptConfig, path: Path) -> None:
         if not mine:
             continue
         x = mine[0]["end_step"]
-        for ax, key in zip(axes, ("reward", "contacts")):
+        for ax, key in zip(axes, ("reward", "contacts"), strict=False):
             values = np.array([w[key] for w in mine])
             mean = values.mean(axis=0)
             ax.plot(x, mean, "-o", ms=3, color=colours[arm], label=f"{arm} ({len(mine)} seeds)")
             if len(mine) > 1:
                 half = 1.96 * values.std(axis=0, ddof=1) / np.sqrt(len(mine))
                 ax.fill_between(x, mean - half, mean + half, color=colours[arm], alpha=0.15)
-    for ax, label in zip(axes, ("env reward per step (window mean)", f"contacts per {cfg.window} steps")):
+    for ax, label in zip(axes, ("env reward per step (window mean)", f"contacts per {cfg.window} steps"), strict=False):
         ax.axvline(cfg.move_step, color="k", ls="--", lw=1)
         ax.text(cfg.move_step, ax.get_ylim()[1], " boxes moved", va="top", fontsize=8)
         ax.set_xlabel("control steps (5 Hz) in a held-out map")

@@ -22,7 +22,7 @@ class QNetwork(nn.Module):
         super().__init__()
         sizes = (width, *hidden, n_actions)
         self.layers = nn.ModuleDict(OrderedDict(
-            (f"fc{i}", nn.Linear(a, b)) for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:]))
+            (f"fc{i}", nn.Linear(a, b)) for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=False))
         ))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -37,7 +37,7 @@ class QNetwork(nn.Module):
 
     def load_numpy_weights(self, weights: list[tuple[np.ndarray, np.ndarray]]) -> None:
         with torch.no_grad():
-            for layer, (w, b) in zip(self.layers.values(), weights):
+            for layer, (w, b) in zip(self.layers.values(), weights, strict=False):
                 layer.weight.copy_(torch.from_numpy(np.asarray(w, dtype=np.float32)))
                 layer.bias.copy_(torch.from_numpy(np.asarray(b, dtype=np.float32)))
 

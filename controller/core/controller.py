@@ -384,7 +384,7 @@ def check_policy_matches(config: ControllerConfig, policy: QPolicy) -> None:
     """The action velocities the model was trained with must be the ones we drive."""
     trained = tuple(tuple(float(v) for v in pair) for pair in policy.metadata.action_velocities)
     ours = config.action_velocities()
-    if len(trained) != len(ours) or any(abs(a - b) > 1e-6 for p, q in zip(trained, ours) for a, b in zip(p, q)):
+    if len(trained) != len(ours) or any(abs(a - b) > 1e-6 for p, q in zip(trained, ours, strict=False) for a, b in zip(p, q, strict=False)):
         raise ControllerConfigError(
             f"model {policy.model_id}: action_velocities: expected {ours} (linear_speed, angular_speed), "
             f"found {trained} (model)"

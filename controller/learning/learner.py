@@ -77,15 +77,9 @@ def q_values(weights: Weights, x: np.ndarray) -> np.ndarray:
 def td_targets(online: Weights, target: Weights, batch: Batch, cfg: LearnerConfig) -> np.ndarray:
     """r + discount * Q_target(s', a'), a' the target's argmax (or the online net's, Double DQN)."""
     next_q = q_values(target, batch.next_states)
-    if cfg.double_dqn:
-        choice = q_values(online, batch.next_states).argmax(axis=1)
-    else:
-        choice = next_q.argmax(axis=1)
+    choice = q_values(online, batch.next_states).argmax(axis=1) if cfg.double_dqn else next_q.argmax(axis=1)
     best = next_q[np.arange(len(choice)), choice]
-    if batch.discounts is None:
-        discounts = cfg.gamma * (1.0 - batch.terminated)
-    else:
-        discounts = batch.discounts
+    discounts = cfg.gamma * (1.0 - batch.terminated) if batch.discounts is None else batch.discounts
     return (batch.rewards + discounts * best).astype(next_q.dtype)
 
 
@@ -152,7 +146,7 @@ class NumpyDQN:
         return loss
 
     def sync_target(self) -> None:
-        for (tw, tb), (w, b) in zip(self.target, self.online):
+        for (tw, tb), (w, b) in zip(self.target, self.online, strict=False):
             tw[...] = w
             tb[...] = b
 
@@ -165,8 +159,8 @@ class NumpyDQN:
         f = self.dtype.type
         step_size = f(c.learning_rate / bias1)
         b1, b2 = f(c.beta1), f(c.beta2)
-        for params, grad, m, v, tmp in zip(self.online, grads, self.m, self.v, self._scratch):
-            for p, g, mk, vk, t in zip(params, grad, m, v, tmp):
+        for params, grad, m, v, tmp in zip(self.online, grads, self.m, self.v, self._scratch, strict=False):
+            for p, g, mk, vk, t in zip(params, grad, m, v, tmp, strict=False):
                 mk *= b1                                  # m = b1 m + (1 - b1) g  (torch's lerp)
                 np.multiply(g, f(1.0 - c.beta1), out=t)
                 mk += t

@@ -227,7 +227,7 @@ class LearningCore:
         # Back to the good weights; Adam's moments stay: zeroing them without restarting the bias
         # correction would make the next steps about 3x larger, not smaller.
         for group in (self.learner.online, self.learner.target):
-            for (w, b), (gw, gb) in zip(group, self.good_weights):
+            for (w, b), (gw, gb) in zip(group, self.good_weights, strict=False):
                 w[...], b[...] = gw, gb
         self._say(logging.WARNING, f"rolled back {bad} -> {self.good.model_id}: {why}")
         self.offer(self.good, self.reason)
@@ -286,7 +286,7 @@ class LearningCore:
         weights = [(np.asarray(online[f"{name}.fc{i}.weight"], np.float32).copy(),
                     np.asarray(online[f"{name}.fc{i}.bias"], np.float32).copy())
                    for i in range(len(self.learner.online))]
-        for (w, b), (ref_w, ref_b) in zip(weights, self.learner.online):
+        for (w, b), (ref_w, ref_b) in zip(weights, self.learner.online, strict=False):
             if w.shape != ref_w.shape or b.shape != ref_b.shape:
                 raise ValueError(f"{name} weights: expected shapes {ref_w.shape}/{ref_b.shape}, found "
                                  f"{w.shape}/{b.shape}")

@@ -91,7 +91,7 @@ def override_with_ir(ranges: np.ndarray, unknown: np.ndarray, ir: np.ndarray, cf
     `ranges` holds max_range where `unknown`. REP 117: -Inf is closer than the sensor's
     minimum (taken as 0 m), +Inf is nothing in range, NaN is no reading (no override).
     """
-    for (c0, c1), reading in zip(cfg.ir_sections, np.asarray(ir, dtype=np.float64).tolist()):
+    for (c0, c1), reading in zip(cfg.ir_sections, np.asarray(ir, dtype=np.float64).tolist(), strict=False):
         value = 0.0 if reading == -math.inf else reading
         if value < cfg.ir_threshold:  # False for NaN and +Inf
             ranges[c0:c1] = max(value, 0.0)

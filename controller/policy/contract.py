@@ -151,7 +151,7 @@ def _convert(hint: Any, value: Any) -> Any:
             raise ValueError(f"not a list of {'any number of' if variadic else len(args)} "
                              f"items: {value!r}")
         return tuple(_convert(a, v) for a, v in zip(args[:1] * len(value) if variadic else args,
-                                                    value))
+                                                    value, strict=False))
     number = isinstance(value, (int, float) if hint is float else int) and \
         not isinstance(value, bool)
     if not (isinstance(value, str) if hint is str else number) or \
@@ -182,7 +182,7 @@ def _decode(props: dict[str, str], name: str, hint: Any, source: str) -> Any:
 def _same(a: Any, b: Any) -> bool:
     """Exact for integers; floats within rounding, so 1 / 5.0 Hz matches a stored 0.2."""
     if isinstance(a, (tuple, list)) and isinstance(b, (tuple, list)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=False))
     if isinstance(a, float) or isinstance(b, float):
         return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
     return a == b

@@ -205,7 +205,7 @@ class ControllerNode(Node):
         a sensor that stops publishing makes the whole reading stale, as it should."""
         self._ir[index] = (rc.range_to_value(msg), rc.stamp_of(msg))
         if all(self._ir):
-            values, stamps = zip(*self._ir)
+            values, stamps = zip(*self._ir, strict=False)
             self._ir_reading = RangeReading(np.array(values, dtype=np.float32), min(stamps))
 
     # -- the control loop ---------------------------------------------------------------------

@@ -113,7 +113,7 @@ class SensorPublisher:
         cfg = self.world.config.ir
         return [(topic, rc.value_to_range(float(v), delivered.stamp, topic.replace("/", "_") + "_link",
                                           cfg.min_range, cfg.max_range, IR_FOV))
-                for topic, v in zip(IR_TOPICS, np.asarray(delivered.value).tolist())]
+                for topic, v in zip(IR_TOPICS, np.asarray(delivered.value).tolist(), strict=False)]
 
     def battery(self, t: float, stamp: float) -> list[tuple[str, object]]:
         delivered = self.streams["battery"].push(t, stamp, self.world.battery_reading())

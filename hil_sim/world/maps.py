@@ -329,7 +329,7 @@ def _place_movable(rng, config, occ, reach, clear, start, dock) -> tuple[Box, ..
             rect = (x - hx, y - hy, x + hx, y + hy)
             sl = _rect_slices(occ.shape, res, *rect)
             if (sl is None or not reach[sl].all() or _rect_gap(rect, start_pt) < r + _START_MARGIN
-                    or any(_rect_gap(rect, o) < g for o, g in zip(keep_out, gaps))):
+                    or any(_rect_gap(rect, o) < g for o, g in zip(keep_out, gaps, strict=False))):
                 continue
             boxes.append(Box(float(x), float(y), hx, hy, float(rng.uniform(lo, hi))))
             keep_out.append(rect)

@@ -254,7 +254,7 @@ class World:
         keep_away = self.config.moving.min_distance_to_robot
         dock = self.grid.dock
         placed: list[tuple[float, float, float]] = [(x, y, keep_away), (dock.x, dock.y, 1.0)]
-        for k, (body, box) in enumerate(zip(self._movable_bodies, self.movable)):
+        for k, (body, box) in enumerate(zip(self._movable_bodies, self.movable, strict=False)):
             clearance = math.hypot(box.half_x, box.half_y) + 0.05
             bx, by, _ = sample_free_pose(self.grid, rng, clearance, avoid=placed)
             placed.append((bx, by, clearance))

@@ -71,7 +71,7 @@ def _step_timings(controller: Controller, frame: np.ndarray, n: int, rng: np.ran
 
 
 def _stepper(controller: Controller, frame: np.ndarray, rng: np.random.Generator) -> Callable[[], None]:
-    period = controller.core.config.control_period_s
+    period = controller.config.control_period_s
     frames = [np.clip(frame + rng.normal(0, 0.02, frame.shape).astype(np.float32), 0.6, 4.5) for _ in range(8)]
     ir = np.array([np.inf, 1.2, np.inf], dtype=np.float32)
     clock = {"t": 0.0, "k": 0}

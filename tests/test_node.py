@@ -316,7 +316,7 @@ def test_runtime_changes_reach_the_running_core(tmp_path):
     model = write_model(tmp_path / "m.onnx")
     controller = Controller(ControllerConfig(), load_policy(model), np.random.default_rng(0), now=0.0)
     apply_runtime_config(controller, ControllerConfig(safety_stop_distance=0.5, learning=True))
-    assert controller.core.config.safety_stop_distance == 0.5 and controller._shield.stop_distance == 0.5
+    assert controller.config.safety_stop_distance == 0.5 and controller._shield.stop_distance == 0.5
     assert controller.learning
     controller.mode_state = dataclasses.replace(controller.mode_state, mode=Mode.LOW_BATTERY)
     apply_runtime_config(controller, ControllerConfig(learning=False))

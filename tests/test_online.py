@@ -98,18 +98,18 @@ def test_the_control_step_never_waits_for_the_learner(model):
 
 def test_swaps_reach_the_control_thread_between_steps(model):
     runtime, controller = start(model, ToyWorld(0), seed=0, online=SMALL, synchronous=False)
-    base = controller.policy.onnx_policy.model_id
+    base = controller.policy.model_id
     world = ToyWorld(2)
     deadline = time.monotonic() + 60
-    while controller.policy.onnx_policy.model_id == base and time.monotonic() < deadline:
+    while controller.policy.model_id == base and time.monotonic() < deadline:
         command = runtime.step(world.readings(), world.now)
         world.act(command.linear, command.angular)
         time.sleep(0.002)
     diagnostics = runtime.diagnostics(world.now)
     runtime.close(save=False)
-    assert controller.policy.onnx_policy.model_id != base, diagnostics["learner"]
+    assert controller.policy.model_id != base, diagnostics["learner"]
     assert diagnostics["learner"]["swaps"] >= 1 and diagnostics["learner"]["state"] == "learning"
-    assert diagnostics["learner"]["base_model_id"] == base and diagnostics["model_id"] == controller.policy.onnx_policy.model_id
+    assert diagnostics["learner"]["base_model_id"] == base and diagnostics["model_id"] == controller.policy.model_id
 
 
 def test_bad_candidates_are_refused(model):
@@ -118,7 +118,7 @@ def test_bad_candidates_are_refused(model):
     core = runtime.core
     batch = core.shadow.batch()
     weights = [(w.copy(), b.copy()) for w, b in core.learner.online]
-    args = (controller.policy.onnx_policy, core.base.metadata, core.contract, 1, batch, 0.99)
+    args = (controller.policy, core.base.metadata, core.contract, 1, batch, 0.99)
     candidate, why = try_candidate(weights, *args, 1e-6, SwapConfig(), core.config.policy, core.log)
     assert candidate is None and "max |Q|" in why
     weights[0][0][0, 0] = np.nan
@@ -127,7 +127,7 @@ def test_bad_candidates_are_refused(model):
     good = [(w.copy(), b.copy()) for w, b in core.learner.online]
     candidate, _ = try_candidate(good, *args, 1e3, SwapConfig(), core.config.policy, core.log)
     assert candidate is not None
-    assert not shadow_evaluate(candidate, controller.policy.onnx_policy, batch._replace(rewards=batch.rewards + 50), 0.99, 1e3,
+    assert not shadow_evaluate(candidate, controller.policy, batch._replace(rewards=batch.rewards + 50), 0.99, 1e3,
                                SwapConfig(td_ratio=1.0, td_floor=0.01)).ok
 
 
@@ -141,11 +141,11 @@ def test_a_worse_window_after_a_swap_rolls_back(model):
     for (w, _b) in core.learner.online:
         w *= 1.01                      # weights that differ from the base
     core._try_swap()
-    assert core.counters["swaps"] == 1 and controller.policy.onnx_policy.model_id != base and core.watch.on_trial
+    assert core.counters["swaps"] == 1 and controller.policy.model_id != base and core.watch.on_trial
     for _ in range(SMALL.swap.window):
         core.watch.record(-0.5, True, False)
     core._judge_trial()
-    assert core.counters["rollbacks"] == 1 and controller.policy.onnx_policy.model_id == base
+    assert core.counters["rollbacks"] == 1 and controller.policy.model_id == base
     assert "rolled back" in core.reason and "reward per step fell" in core.reason
     assert all(np.array_equal(w, gw) for (w, _), (gw, _) in zip(core.learner.online, core.good_weights, strict=False))
     assert runtime.diagnostics(0.0)["learner"]["rollbacks"] == 1
@@ -233,7 +233,7 @@ def test_a_real_restart_restores_learning_state_and_starts_a_new_episode(model, 
     assert fresh.core.counters == runtime.core.counters and fresh.core.prev_action is None
     assert fresh_controller.steps == controller.steps
     assert fresh_controller.rng.bit_generator.state == controller.rng.bit_generator.state
-    assert fresh_controller.policy.model_id == controller.policy.onnx_policy.model_id
+    assert fresh_controller.policy.model_id == controller.policy.model_id
     episodes = fresh.core.counters["episodes"]
     run(fresh, world, 3)
     assert fresh.core.counters["episodes"] == episodes + 1

@@ -129,5 +129,5 @@ def test_resume_from_a_checkpoint_is_exact(model, tmp_path):
     assert straight.controller.steps == controller.steps
     assert straight.controller._epsilon() == controller._epsilon()
     assert straight.controller.rng.bit_generator.state == controller.rng.bit_generator.state
-    assert straight.controller.policy.model_id == controller.policy.onnx_policy.model_id
+    assert straight.controller.policy.model_id == controller.policy.model_id
     assert_same_arrays(straight.controller.get_state()[0], controller.get_state()[0], "controller state")

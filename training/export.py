@@ -43,7 +43,7 @@ def load_run(run_dir: Path) -> tuple[TrainConfig, QNetwork, FrameReplay]:
     width = controller.expected_contract().width
     q = QNetwork(width, config.hidden)
     q.load_state_dict({k[2:]: torch.from_numpy(v) for k, v in weights.items() if k.startswith("q.")})
-    replay = FrameReplay(config.replay_size, config.memory_frames, controller.perception.fusion.columns)
+    replay = FrameReplay(config.replay_size, config.memory_frames, controller.perception.columns)
     replay.set_state(replay_state)
     return config, q.eval(), replay
 

@@ -18,10 +18,10 @@ from hil_sim.world.env import decode_ir
 class ObservationPipeline:
     def __init__(self, memory_frames: int, controller: ControllerConfig, ir_max_range: float) -> None:
         self.controller = controller
-        self.perceiver = Perceiver(controller.perception.fusion, controller.column_filter, controller.range_filter,
+        self.perceiver = Perceiver(controller.perception, controller.column_filter, controller.range_filter,
                                    controller.control_period_s)
-        self.stack = StateStack(memory_frames, controller.perception.fusion.columns)
-        self.scale = np.float32(1.0 / controller.perception.fusion.max_range)  # the exported observation_scale
+        self.stack = StateStack(memory_frames, controller.perception.columns)
+        self.scale = np.float32(1.0 / controller.perception.max_range)  # the exported observation_scale
         self._ir_max = ir_max_range
         self._t = 0.0
 

@@ -127,12 +127,12 @@ class LearningCore:
     def __init__(self, config: OnlineConfig, controller: ControllerConfig, base: QPolicy, weights: Weights,
                  offer: Offer, logger: logging.Logger) -> None:
         self.config = config
-        self.perception = controller.perception.fusion
+        self.perception = controller.perception
         self.contract = controller.expected_contract()
         self.base = base
         self.offer = offer
         self.log = logger
-        self.replay = FrameReplay(config.replay_size, controller.memory_frames, controller.perception.fusion.columns)
+        self.replay = FrameReplay(config.replay_size, controller.memory_frames, controller.perception.columns)
         self.learner = NumpyDQN(_copy(weights), config.learner)
         self.rng = np.random.default_rng(config.seed)
         self.shadow = ShadowRing(config.swap.shadow_size, base.width)

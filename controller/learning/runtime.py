@@ -75,8 +75,8 @@ class OnlineRuntime:
 
     def attach(self, controller: Controller) -> None:
         """The controller it learns for; starts the worker (asynchronous mode)."""
-        if controller.policy.onnx_policy.model_id != self.core.base.model_id:
-            raise ValueError(f"controller policy {controller.policy.onnx_policy.model_id}: expected the runtime's base "
+        if controller.policy.model_id != self.core.base.model_id:
+            raise ValueError(f"controller policy {controller.policy.model_id}: expected the runtime's base "
                              f"model {self.core.base.model_id}")
         self.controller = controller
         controller.epsilon_schedule = self.config.epsilon
@@ -130,12 +130,12 @@ class OnlineRuntime:
         if self._offered is not None:     # a checked model from the worker: adopted between steps
             with self._offer_lock:
                 policy, self._offered = self._offered[0], None
-            controller.policy.onnx_policy = policy
+            controller.policy = policy
         command = controller.step(readings, now)
         sample = controller.sample
         assert sample is not None
         if sample.learning or self._was_learning:
-            state = None if sample.frame is None else controller.perception.stack.state * self._scale
+            state = None if sample.frame is None else controller.stack.state * self._scale
             self._submit(("sample", sample, state))
         if self._last_periodic is None:
             self._last_periodic = now

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from controller.actions import FORWARD, LEFT
 from controller.core.config import ControllerConfig, ControllerConfigError
 from controller.core.controller import Controller
-from controller.learning.reward import FORWARD, LEFT
 from controller.mission.modes import Mode
 from controller.perception.readings import (
     BatteryReading,

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from controller.actions import FORWARD, LEFT, RIGHT
 from controller.core.config import ControllerConfig, ControllerConfigError
-from controller.learning.reward import FORWARD, LEFT, RIGHT
 from controller.safety.near_field import NearField, NearFieldConfig
 from tests.test_core import CLEAR_IR, PERIOD, forward_model, make, readings  # noqa: F401 (fixture)
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.learning.reward import FORWARD, RewardConfig, nearest_obstacle, reward
+from controller.actions import FORWARD
+from controller.learning.reward import RewardConfig, nearest_obstacle, reward
 
 
 def _ranges(close_column: int, close: float = 0.3) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.learning.reward import FORWARD, LEFT, RIGHT
+from controller.actions import FORWARD, LEFT, RIGHT
 from controller.safety.shield import ShieldConfig, shield
 
 CFG = ShieldConfig(stop_distance=0.35)

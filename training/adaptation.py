@@ -21,10 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from controller.actions import LEFT
 from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
 from controller.learning.learning_core import OnlineConfig
-from controller.learning.reward import LEFT, RewardConfig, trained_reward
+from controller.learning.reward import RewardConfig, trained_reward
 from controller.learning.runtime import OnlineRuntime
 from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
 from controller.policy.contract import check_model_file, read_weights

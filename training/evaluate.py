@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
-from controller.learning.reward import FORWARD
+from controller.actions import FORWARD
 from controller.policy.onnx_policy import commit_turn
 from controller.safety.near_field import NearField
 from controller.safety.shield import shield_perceived

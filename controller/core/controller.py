@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
+from controller.actions import LEFT
 from controller.core.command import Command, Drive, StepSample
 from controller.core.config import ControllerConfig, ControllerConfigError
-from controller.learning.reward import LEFT
 from controller.mission import docking
 from controller.mission.modes import (
     Event,
@@ -52,9 +52,6 @@ from controller.policy.onnx_policy import (
 )
 from controller.safety.near_field import NearField
 from controller.safety.shield import shield_perceived
-
-ACTION_NAMES = ("left", "right", "forward")
-
 
 _STOP = Drive(0.0, 0.0, None, "stop")
 

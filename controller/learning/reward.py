@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-LEFT, RIGHT, FORWARD = 0, 1, 2
+from controller.actions import FORWARD
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ import onnxruntime as ort
 from google.protobuf.message import DecodeError
 from onnx import TensorProto, helper, numpy_helper
 
+from controller.actions import ACTION_NAMES
 from controller.errors import UserInputError
 
 Weights = Sequence[tuple[np.ndarray, np.ndarray]]   # (W [out, in], b [out]) per layer
@@ -263,7 +264,7 @@ def compute_probe(weights: Weights, rng: np.random.Generator, rows: int = 8,
 
 def build_metadata(weights: Weights, contract: ExpectedContract, *, training_config: str,
                    action_velocities: Sequence[tuple[float, float]], rng: np.random.Generator,
-                   action_names: tuple[str, ...] = ("left", "right", "forward"),
+                   action_names: tuple[str, ...] = ACTION_NAMES,
                    ir_bearings_deg: tuple[float, ...] = (30.0, 0.0, -30.0),
                    observation_scale: float | None = None) -> ModelMetadata:
     """The metadata that `contract` accepts. Speeds are the caller's (the paper gives

@@ -16,6 +16,7 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 
+from controller.actions import FORWARD
 from controller.errors import UserInputError
 from controller.policy.contract import (
     IN_MEMORY,
@@ -219,7 +220,7 @@ def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> i
     return values.index(max(values))
 
 
-def commit_turn(chosen: int, previous: int | None, forward: int = 2) -> int:
+def commit_turn(chosen: int, previous: int | None) -> int:
     """A turn in progress keeps its direction until the policy picks forward.
 
     The greedy Q-network, like a reactive rule re-decided every step, dithers left-right in
@@ -228,7 +229,7 @@ def commit_turn(chosen: int, previous: int | None, forward: int = 2) -> int:
     never left the spot (DESIGN §10). `previous` is the action driven last step (after the
     shield), None at the start or after a command that was not the policy's.
     """
-    if chosen != forward and previous is not None and previous != forward:
+    if chosen != FORWARD and previous is not None and previous != FORWARD:
         return previous
     return chosen
 

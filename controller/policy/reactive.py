@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.learning.reward import FORWARD, LEFT, RIGHT
+from controller.actions import FORWARD, LEFT, RIGHT
 
 
 @dataclass(frozen=True)

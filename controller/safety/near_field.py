@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.learning.reward import LEFT, RIGHT
+from controller.actions import LEFT, RIGHT
 
 
 @dataclass(frozen=True)

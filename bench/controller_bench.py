@@ -10,31 +10,19 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.random_model import PAPER_LAYERS, write_random_model
 from bench.report import Result, result, timings
 from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
 from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
-from controller.policy.contract import build_metadata, build_q_network, save_model
 from controller.policy.onnx_policy import QPolicy
 
-PAPER_LAYERS = (512, 256)
 SMALL_LAYERS = (128, 64)   # 0.24 MB of weights against the paper's 1.35 MB: what the weights cost in the step
 
 
-def paper_weights(width: int, seed: int = 0, layers: tuple[int, ...] = PAPER_LAYERS) -> list[tuple[np.ndarray, np.ndarray]]:
-    rng = np.random.default_rng(seed)
-    sizes = (width, *layers, 3)
-    return [(rng.normal(0, 1 / np.sqrt(i), (o, i)).astype(np.float32), np.zeros(o, np.float32))
-            for i, o in zip(sizes[:-1], sizes[1:], strict=False)]
-
-
 def _model(directory: Path, config: ControllerConfig, layers: tuple[int, ...] = PAPER_LAYERS) -> tuple[Path, list]:
-    contract = config.expected_contract()
-    weights = paper_weights(contract.width, layers=layers)
-    metadata = build_metadata(weights, contract, training_config=json.dumps({"bench": True}),
-                              action_velocities=config.action_velocities(), rng=np.random.default_rng(0))
     path = directory / f"bench{'-'.join(map(str, layers))}.onnx"
-    save_model(build_q_network(weights, metadata), path)
+    weights = write_random_model(path, config, layers, training_config=json.dumps({"bench": True}))
     return path, weights
 
 

@@ -9,12 +9,12 @@ import tempfile
 
 import numpy as np
 
-from bench.controller_bench import paper_weights
+from bench.checkpoint_measure import measure_checkpoint
+from bench.learning_step import measure_learning_step
+from bench.random_model import random_weights
 from bench.report import Result, result, timings
-from controller.checkpoint.store import measure_checkpoint
 from controller.learning.learner import NumpyDQN
 from controller.learning.replay import Batch
-from controller.learning.runtime import measure_learning_step
 
 WIDTH = 400
 
@@ -41,7 +41,7 @@ def _torch_update(weights, batches):
 
 def run(quick: bool = False) -> list[Result]:
     n = 50 if quick else 300
-    weights = paper_weights(WIDTH)
+    weights = random_weights(WIDTH)
     batches = _batches(np.random.default_rng(0))
     learner = NumpyDQN(weights)
     k = iter(range(10**9))

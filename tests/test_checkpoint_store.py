@@ -13,11 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench.checkpoint_measure import measure_checkpoint
 from controller.checkpoint.format import sha256_hex
-from controller.checkpoint.store import (
-    CheckpointStore,
-    measure_checkpoint,
-)
+from controller.checkpoint.store import CheckpointStore
 from controller.learning.replay import FrameReplay
 
 MODEL = "mmqn-test-0001"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 from dataclasses import replace
@@ -14,6 +13,7 @@ import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper
 
+from bench.random_model import random_model, random_weights
 from controller.errors import UserInputError
 from controller.policy.contract import (
     FORMAT_VERSION,
@@ -22,7 +22,6 @@ from controller.policy.contract import (
     ExpectedContract,
     ModelError,
     ModelMetadata,
-    build_metadata,
     build_q_network,
     check_model,
     check_model_file,
@@ -42,11 +41,7 @@ PAPER_CONTRACT = ExpectedContract()   # 5 frames, 5 Hz
 
 
 def seeded_weights(width: int, hidden: tuple[int, ...] = TINY, seed: int = 0):
-    rng = np.random.default_rng(seed)
-    sizes = (width, *hidden, 3)
-    return [(rng.normal(0.0, 1.0 / np.sqrt(n_in), size=(n_out, n_in)).astype(np.float32),
-             rng.normal(0.0, 0.05, size=n_out).astype(np.float32))
-            for n_in, n_out in itertools.pairwise(sizes)]
+    return random_weights(width, hidden, seed, bias_scale=0.05)   # non-zero biases: the export must carry them
 
 
 def numpy_forward(weights, x: np.ndarray) -> np.ndarray:
@@ -59,10 +54,7 @@ def numpy_forward(weights, x: np.ndarray) -> np.ndarray:
 
 
 def make_model(contract: ExpectedContract = PAPER_CONTRACT, hidden=TINY, seed: int = 0):
-    weights = seeded_weights(contract.width, hidden, seed)
-    metadata = build_metadata(weights, contract, training_config=TRAINING_CONFIG,
-                              action_velocities=VELOCITIES, rng=np.random.default_rng(seed))
-    return build_q_network(weights, metadata), metadata, weights
+    return random_model(contract, VELOCITIES, hidden, seed, bias_scale=0.05, training_config=TRAINING_CONFIG)
 
 
 def write(model: onnx.ModelProto, path: Path) -> Path:

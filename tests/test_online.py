@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 
 import controller.checkpoint.store as store_module
+from bench.learning_step import measure_learning_step
 from controller.checkpoint.store import CheckpointError, CheckpointStore
 from controller.core.config import ControllerConfig
 from controller.core.controller import StepSample
 from controller.learning.learning_core import OnlineConfig, nearest_range
 from controller.learning.model_swap import PerformanceWatch, SwapConfig, shadow_evaluate, try_candidate
 from controller.learning.reward import RewardConfig, reward
-from controller.learning.runtime import OnlineRuntime, measure_learning_step
+from controller.learning.runtime import OnlineRuntime
 from controller.perception.fusion import PerceptionConfig, perceive
 from tests.controller_fixtures import write_model
 from tests.test_resume_exact import CONFIG, ToyWorld, run, start

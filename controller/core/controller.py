@@ -247,12 +247,18 @@ class Controller:
         b = track.latest
         return bool(b.charging or (math.isfinite(b.current) and b.current > 0.0))
 
-    def _bumper_contact(self, now: float) -> bool:
-        """A new press starts a back-off; True on the step the contact began (a collision)."""
+    def _bumper_edge(self, now: float) -> tuple[bool, bool]:
+        """(pressed, began): the bumper now (a stale reading is not a press) and whether a press
+        began this step. The one place the edge is taken: it moves the remembered state on."""
         track = self._tracks["bumper"]
         pressed = bool(track.latest.pressed) if track.fresh(now, self.config.sensor_timeout_s) else False
         began = pressed and not self._pressed
         self._pressed = pressed
+        return pressed, began
+
+    def _bumper_contact(self, now: float) -> bool:
+        """A new press starts a back-off; True on the step the contact began (a collision)."""
+        _, began = self._bumper_edge(now)
         if began:
             self.collisions += 1
             self._backoff_until = now + self.config.backoff_s
@@ -272,11 +278,9 @@ class Controller:
             seen = docking.Surroundings(self._perception.ranges, self._perception.unknown, ir_centre,
                                         not math.isnan(ir_centre),
                                         self.perceiver.depth_return(*self._shield.ahead_columns))
-        bumper = self._tracks["bumper"]
-        pressed = bool(bumper.latest.pressed) if bumper.fresh(now, self.config.sensor_timeout_s) else False
         final = self._docking.phase in (docking.Phase.DRIVE_IN, docking.Phase.CONTACT)
-        began = pressed and not self._pressed and not final     # touching the dock is no collision
-        self._pressed = pressed
+        pressed, edge = self._bumper_edge(now)
+        began = edge and not final     # touching the dock is no collision
         self.collisions += int(began)
         self._docking, c = docking.docking_step(self._docking, detection, seen, pressed, now, self._shield,
                                                 self._docking_cfg)

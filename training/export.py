@@ -20,6 +20,7 @@ from controller.errors import UserInputError
 from controller.learning.replay import FrameReplay
 from controller.policy.contract import INPUT_NAME, OUTPUT_NAME, build_metadata, build_q_network, save_model
 from controller.policy.onnx_policy import QPolicy
+from controller.state_keys import under_prefix
 from training.checkpoint import load_checkpoint
 from training.config import TrainConfig
 from training.dqn import QNetwork
@@ -42,7 +43,7 @@ def load_run(run_dir: Path) -> tuple[TrainConfig, QNetwork, FrameReplay]:
     controller = ControllerConfig(memory_frames=config.memory_frames)
     width = controller.expected_contract().width
     q = QNetwork(width, config.hidden)
-    q.load_state_dict({k[2:]: torch.from_numpy(v) for k, v in weights.items() if k.startswith("q.")})
+    q.load_state_dict({k: torch.from_numpy(v) for k, v in under_prefix(weights, "q.").items()})
     replay = FrameReplay(config.replay_size, config.memory_frames, controller.perception.columns)
     replay.set_state(replay_state)
     return config, q.eval(), replay

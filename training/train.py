@@ -26,6 +26,7 @@ from controller.core.config import ControllerConfig
 from controller.learning.replay import FrameReplay
 from controller.perception.stack import stack_frames
 from controller.policy.onnx_policy import EpsilonSchedule, commit_turn, epsilon_greedy
+from controller.state_keys import under_prefix, with_prefix
 from hil_sim.world.env import EnvConfig, ExplorationEnv
 from hil_sim.world.maps import TRAIN_SEEDS
 from training.checkpoint import load_checkpoint, restore_rng, rng_state, save_checkpoint
@@ -91,8 +92,8 @@ class Trainer:
     # -- checkpoint ---------------------------------------------------------------------
 
     def save(self) -> None:
-        weights = {f"q.{k}": v.detach().numpy() for k, v in self.q.state_dict().items()}
-        weights.update({f"target.{k}": v.detach().numpy() for k, v in self.target.state_dict().items()})
+        weights = with_prefix("q.", {k: v.detach().numpy() for k, v in self.q.state_dict().items()})
+        weights.update(with_prefix("target.", {k: v.detach().numpy() for k, v in self.target.state_dict().items()}))
         save_checkpoint(self.run_dir / "checkpoint", weights=weights,
                         optimizer=optimizer_state_arrays(self.optimizer), replay=self.replay.get_state(),
                         state={"step": self.step, "episode": self.episode, "rng": rng_state(self.rng),
@@ -104,9 +105,8 @@ class Trainer:
         if replace(saved, total_steps=self.config.total_steps) != self.config:  # a resume may train longer
             raise ValueError(f"{self.run_dir}: the checkpoint was made with another config "
                              f"(hash {saved.hash[:12]}, this run {self.config.hash[:12]})")
-        self.q.load_state_dict({k[2:]: torch.from_numpy(v) for k, v in weights.items() if k.startswith("q.")})
-        self.target.load_state_dict({k[7:]: torch.from_numpy(v) for k, v in weights.items()
-                                     if k.startswith("target.")})
+        self.q.load_state_dict({k: torch.from_numpy(v) for k, v in under_prefix(weights, "q.").items()})
+        self.target.load_state_dict({k: torch.from_numpy(v) for k, v in under_prefix(weights, "target.").items()})
         load_optimizer_state_arrays(self.optimizer, optimizer)
         self.replay.set_state(replay)
         self.rng = restore_rng(state["rng"])

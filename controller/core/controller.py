@@ -52,6 +52,7 @@ from controller.policy.onnx_policy import (
 )
 from controller.safety.near_field import NearField
 from controller.safety.shield import shield_perceived
+from controller.state_keys import under_prefix, with_prefix
 
 _STOP = Drive(0.0, 0.0, None, "stop")
 
@@ -315,8 +316,8 @@ class Controller:
     _MODE_TIMES = ("entered_at", "started_at", "last_dock_seen", "last_charging")
 
     def get_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        arrays = {f"perceiver.{k}": v for k, v in self.perceiver.get_state().items()}
-        arrays.update({f"stack.{k}": v for k, v in self.stack.get_state().items()})
+        arrays = with_prefix("perceiver.", self.perceiver.get_state())
+        arrays.update(with_prefix("stack.", self.stack.get_state()))
         arrays["mode_times"] = np.array([getattr(self.mode_state, n) for n in self._MODE_TIMES], dtype=np.float64)
         arrays["backoff_until"] = np.array(self._backoff_until, dtype=np.float64)
         tracks = {}
@@ -344,9 +345,9 @@ class Controller:
             if exact:
                 perceiver = Perceiver(self.config.perception, self.config.column_filter, self.config.range_filter,
                                       self.config.control_period_s)
-                perceiver.set_state({k[10:]: v for k, v in arrays.items() if k.startswith("perceiver.")})
+                perceiver.set_state(under_prefix(arrays, "perceiver."))
                 stack = StateStack(self.config.memory_frames, self.config.perception.columns)
-                stack.set_state({k[6:]: v for k, v in arrays.items() if k.startswith("stack.")})
+                stack.set_state(under_prefix(arrays, "stack."))
                 times = [float(v) for v in arrays["mode_times"]]
                 mode_state = ModeState(Mode(meta["mode"]), times[0], times[1], Mode(meta["resume_mode"]),
                                        times[2], times[3])

@@ -25,6 +25,7 @@ from controller.perception.kalman import (
     RangeFilter,
     RangeFilterConfig,
 )
+from controller.state_keys import under_prefix, with_prefix
 
 
 class Perceiver:
@@ -92,8 +93,8 @@ class Perceiver:
         return dt if math.isfinite(dt) and dt > 0.0 else self.period_s
 
     def get_state(self) -> dict[str, np.ndarray]:
-        state = {f"columns.{k}": v for k, v in self.columns.get_state().items()}
-        state.update({f"ranges.{k}": v for k, v in self.ranges.get_state().items()})
+        state = with_prefix("columns.", self.columns.get_state())
+        state.update(with_prefix("ranges.", self.ranges.get_state()))
         state["ir"] = self._ir.copy()
         state["band"] = self._band.copy()
         state["stamps"] = np.array([self._depth_stamp, self._ir_stamp])
@@ -103,8 +104,8 @@ class Perceiver:
         return state
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
-        self.columns.set_state({k[8:]: v for k, v in state.items() if k.startswith("columns.")})
-        self.ranges.set_state({k[7:]: v for k, v in state.items() if k.startswith("ranges.")})
+        self.columns.set_state(under_prefix(state, "columns."))
+        self.ranges.set_state(under_prefix(state, "ranges."))
         self._ir = np.asarray(state["ir"], dtype=np.float32).copy()
         if "band" in state:
             self._band = np.asarray(state["band"], dtype=np.float32).copy()

@@ -86,7 +86,8 @@ def _positive(option: str, value: float) -> float:
 
 def check_map_options(family: str, map_seed: int) -> None:
     """--family and --map-seed, as every command that runs a map takes them."""
-    from hil_sim.world.maps import SEED_MAX, MapFamily
+    from hil_sim.world.grid import MapFamily
+    from hil_sim.world.maps import SEED_MAX
 
     families = [f.value for f in MapFamily]
     if family not in families:

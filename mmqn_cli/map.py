@@ -16,7 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out)
-    from hil_sim.world.maps import generate_map, render_map_png, split_of
+    from hil_sim.world.map_render import render_map_png
+    from hil_sim.world.maps import generate_map, split_of
 
     grid = generate_map(args.family, args.seed)
     png = out / f"map_{grid.family.value}_{grid.seed}.png"

@@ -166,7 +166,7 @@ def test_bad_env_config_is_named(kwargs, needle):
 
 
 def test_bad_seed_and_family_at_reset_are_named():
-    from hil_sim.world.maps import MapError
+    from hil_sim.world.grid import MapError
 
     env = small_env()
     try:
@@ -182,7 +182,7 @@ def test_moving_obstacles_relocate():
     from dataclasses import replace
 
     from hil_sim.world.config import MovingObstacles
-    from hil_sim.world.maps import MapConfig
+    from hil_sim.world.grid import MapConfig
 
     world = replace(WorldConfig(), map=MapConfig(movable_obstacles=3), moving=MovingObstacles(period_steps=5))
     env = ExplorationEnv(EnvConfig(world=world, families=("cluttered",), max_episode_steps=50))

@@ -29,7 +29,8 @@ from hil_sim.standin.launch import REPO_MODEL, Process, mmqn_command, ros_enviro
 from hil_sim.standin.summary import read_trace
 from hil_sim.world.config import WorldConfig
 from hil_sim.world.dock_site import format_pose, start_room_dock
-from hil_sim.world.maps import DockSite, generate_map
+from hil_sim.world.grid import DockSite
+from hil_sim.world.maps import generate_map
 from tests.ros_helpers import ros_side, unique_domain_id
 
 pytestmark = [pytest.mark.hil, pytest.mark.timeout(240)]

@@ -12,7 +12,7 @@ import pytest
 def test_dock_alignment_and_trial_outcome():
     from hil_sim.standin.dock_trials import outcome, summarise
     from hil_sim.world.dock_site import dock_alignment
-    from hil_sim.world.maps import DockSite
+    from hil_sim.world.grid import DockSite
 
     dock = DockSite(1.0, 2.0, math.pi / 2)                  # facing +y: docked, the robot faces -y
     lateral, heading = dock_alignment((0.99, 2.2, -math.pi / 2 + math.radians(3)), dock)
@@ -35,7 +35,7 @@ def test_dock_alignment_and_trial_outcome():
 
 def test_dock_site_checks_say_what_is_wrong():
     from hil_sim.world.dock_site import dock_site_problem
-    from hil_sim.world.maps import DockSite
+    from hil_sim.world.grid import DockSite
     from tests.worlds import box_room
 
     grid = box_room()          # 6 x 4 m, one-cell walls, start (3, 2)

@@ -10,10 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
-from hil_sim.world.maps import (
-    HELDOUT_SEEDS,
-    SEED_MAX,
-    TRAIN_SEEDS,
+from hil_sim.world.grid import (
     Box,
     DockSite,
     GridMap,
@@ -22,12 +19,11 @@ from hil_sim.world.maps import (
     MapFamily,
     centre_clearance,
     footprint_cells,
-    generate_map,
     is_pose_free,
-    render_map_png,
     sample_free_pose,
-    split_of,
 )
+from hil_sim.world.map_render import render_map_png
+from hil_sim.world.maps import HELDOUT_SEEDS, SEED_MAX, TRAIN_SEEDS, generate_map, split_of
 
 SEEDS = (0, 1, 10_050)
 CONFIG = MapConfig(movable_obstacles=3)

@@ -135,7 +135,7 @@ def test_dock_seen_only_near_in_view_and_unoccluded(room_world):
 
 
 def test_dock_occluded_by_a_box():
-    from hil_sim.world.maps import Box
+    from hil_sim.world.grid import Box
 
     grid = box_room(extra=(Box(1.375, 2.0, 0.125, 0.25, 0.8),))
     world = World(NO_NOISE, grid)

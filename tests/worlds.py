@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from hil_sim.world.maps import Box, DockSite, GridMap, MapFamily
+from hil_sim.world.grid import Box, DockSite, GridMap, MapFamily
 
 RES = 0.25
 

@@ -32,7 +32,8 @@ from controller.policy.contract import check_model_file, read_weights
 from controller.policy.onnx_policy import QPolicy
 from hil_sim.world.config import MovingObstacles, WorldConfig
 from hil_sim.world.env import EnvConfig, ExplorationEnv, decode_ir
-from hil_sim.world.maps import HELDOUT_SEEDS, MapConfig
+from hil_sim.world.grid import MapConfig
+from hil_sim.world.maps import HELDOUT_SEEDS
 
 ARMS = ("frozen", "frozen_eps", "online")
 FAMILIES = ("rooms", "cluttered", "paper", "corridors", "dead_ends")

@@ -52,7 +52,7 @@ def start_in_view(world: Any, rng: np.random.Generator, near: float = 0.8, far: 
                   ) -> tuple[float, float, float]:
     """A free pose `near`-`far` m in front of the dock, within 60 deg of its normal, facing it
     within 20 deg, from which the world's detector sees the dock."""
-    from hil_sim.world.maps import is_pose_free
+    from hil_sim.world.grid import is_pose_free
 
     dock = world.grid.dock
     for _ in range(2000):

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from controller.validation import is_number
-from hil_sim.world.maps import GridMap
+from hil_sim.world.grid import GridMap
 
 
 def percentiles(values: Sequence[float], qs: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float | None]:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 
 from controller import validation
 from controller.errors import UserInputError
-from hil_sim.world.maps import MapConfig, MapError
+from hil_sim.world.grid import MapConfig, MapError
 
 
 class ConfigError(UserInputError):
@@ -248,7 +248,7 @@ class WorldConfig:
     start_pose: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
-        from hil_sim.world.maps import MapFamily
+        from hil_sim.world.grid import MapFamily
 
         valid = [f.value for f in MapFamily]
         if self.family not in valid:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from hil_sim.world.config import CameraConfig
-from hil_sim.world.maps import GridMap, footprint_cells
+from hil_sim.world.grid import GridMap, footprint_cells
 from hil_sim.world.sensors import camera_pose, pixel_rays
 
 

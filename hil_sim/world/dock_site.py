@@ -2,7 +2,7 @@
 `--start-pose`, the demo's start-room dock, and the docking trials' starts in view of the dock.
 
 Pure functions of the grid map (no pybullet calls): a dock is its front face's centre and
-outward normal (maps.DockSite); its body is world.DOCK_DEPTH deep and world.DOCK_WIDTH wide.
+outward normal (grid.DockSite); its body is physics.DOCK_DEPTH deep and physics.DOCK_WIDTH wide.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from scipy import ndimage
 
 from controller.core.config import ControllerConfig
 from hil_sim.world.config import ConfigError
-from hil_sim.world.maps import DockSite, GridMap, centre_clearance, is_pose_free
+from hil_sim.world.grid import DockSite, GridMap, centre_clearance, is_pose_free
 from hil_sim.world.physics import DOCK_DEPTH, DOCK_WIDTH, wrap_angle
 
 APPROACH_M = 0.5        # free space checked in front of the docked pose: the docking's staging distance

@@ -20,7 +20,8 @@ from controller.perception.fusion import Perception, PerceptionConfig, perceive
 from hil_sim.world.config import ConfigError, WorldConfig
 from hil_sim.world.coverage import CoverageTracker
 from hil_sim.world.faults import Delivery, FaultInjector, nan_array
-from hil_sim.world.maps import TRAIN_SEEDS, GridMap, MapFamily, generate_map, sample_free_pose
+from hil_sim.world.grid import GridMap, MapFamily, sample_free_pose
+from hil_sim.world.maps import TRAIN_SEEDS, generate_map
 from hil_sim.world.physics import World
 
 ALL_FAMILIES = tuple(f.value for f in MapFamily)
@@ -77,7 +78,7 @@ class ExplorationEnv(gym.Env):
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
         if render_mode is not None:
-            raise ConfigError(f"render_mode = {render_mode!r}: expected None (use hil_sim.world.maps.render_map_png)")
+            raise ConfigError(f"render_mode = {render_mode!r}: expected None (use hil_sim.world.map_render.render_map_png)")
         self.config = config or EnvConfig()
         cam = self.config.world.camera
         self.observation_space = spaces.Dict({

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
-from hil_sim.world.maps import Box, GridMap, MapError
+from hil_sim.world.grid import Box, GridMap, MapError
 
 _FREE = (1.0, 1.0, 1.0)
 _WALL = (0.0, 0.0, 0.0)

@@ -23,7 +23,7 @@ from hil_sim.world.battery import (
     initial_battery,
 )
 from hil_sim.world.config import ConfigError, WorldConfig
-from hil_sim.world.maps import Box, GridMap, is_pose_free, sample_free_pose
+from hil_sim.world.grid import Box, GridMap, is_pose_free, sample_free_pose
 
 DOCK_WIDTH = 0.3
 DOCK_DEPTH = 0.1

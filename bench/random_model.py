@@ -15,7 +15,8 @@ import numpy as np
 import onnx
 
 from controller.core.config import ControllerConfig
-from controller.policy.contract import ExpectedContract, ModelMetadata, build_metadata, build_q_network, save_model
+from controller.policy.contract import ExpectedContract, ModelMetadata
+from controller.policy.model_file import build_metadata, build_q_network, save_model
 
 PAPER_LAYERS = (512, 256)   # the paper's 80·n -> 512 -> 256 -> 3
 

@@ -22,16 +22,12 @@ from controller.policy.contract import (
     ExpectedContract,
     ModelError,
     ModelMetadata,
-    build_q_network,
     check_model,
     check_model_file,
-    compute_probe,
     config_hash,
     input_width,
-    model_id_for,
-    read_weights,
-    save_model,
 )
+from controller.policy.model_file import build_q_network, compute_probe, model_id_for, read_weights, save_model
 
 TRAINING_CONFIG = json.dumps({"gamma": 0.99, "lr": 1e-4, "memory_frames": 5}, sort_keys=True)
 VELOCITIES = ((0.0, 0.8), (0.0, -0.8), (0.3, 0.0))

@@ -14,13 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.errors import UserInputError
-from controller.policy.contract import (
-    ExpectedContract,
-    ModelError,
-    build_metadata,
-    build_q_network,
-    save_model,
-)
+from controller.policy.contract import ExpectedContract, ModelError
+from controller.policy.model_file import build_metadata, build_q_network, save_model
 from controller.policy.onnx_policy import (
     DEFAULT_PROVIDERS,
     DEPLOY_EPSILON,

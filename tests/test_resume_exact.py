@@ -22,7 +22,8 @@ from controller.learning.learning_core import OnlineConfig
 from controller.learning.model_swap import SwapConfig
 from controller.learning.runtime import OnlineRuntime
 from controller.perception.readings import BatteryReading, BumperReading, DepthReading, RangeReading, Readings
-from controller.policy.contract import check_model_file, read_weights
+from controller.policy.contract import check_model_file
+from controller.policy.model_file import read_weights
 from controller.policy.onnx_policy import EpsilonSchedule, QPolicy
 from tests.controller_fixtures import write_model
 

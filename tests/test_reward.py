@@ -133,7 +133,7 @@ def test_the_learning_core_takes_the_models_reward_unless_told(tmp_path):
 
     from controller.core.config import ControllerConfig
     from controller.learning.learning_core import LearningCore, OnlineConfig
-    from controller.policy.contract import read_weights
+    from controller.policy.model_file import read_weights
     from controller.policy.onnx_policy import QPolicy
     from tests.controller_fixtures import write_model
 

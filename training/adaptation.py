@@ -28,7 +28,8 @@ from controller.learning.learning_core import OnlineConfig
 from controller.learning.reward import RewardConfig, trained_reward
 from controller.learning.runtime import OnlineRuntime
 from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
-from controller.policy.contract import check_model_file, read_weights
+from controller.policy.contract import check_model_file
+from controller.policy.model_file import read_weights
 from controller.policy.onnx_policy import QPolicy
 from hil_sim.world.config import MovingObstacles, WorldConfig
 from hil_sim.world.env import EnvConfig, ExplorationEnv, decode_ir

@@ -18,7 +18,8 @@ import torch
 from controller.core.config import ControllerConfig
 from controller.errors import UserInputError
 from controller.learning.replay import FrameReplay
-from controller.policy.contract import INPUT_NAME, OUTPUT_NAME, build_metadata, build_q_network, save_model
+from controller.policy.contract import INPUT_NAME, OUTPUT_NAME
+from controller.policy.model_file import build_metadata, build_q_network, save_model
 from controller.policy.onnx_policy import QPolicy
 from controller.state_keys import under_prefix
 from training.checkpoint import load_checkpoint

@@ -21,13 +21,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from controller.learning.replay import Batch
-from controller.policy.contract import (
-    ExpectedContract,
-    ModelError,
-    ModelMetadata,
-    build_metadata,
-    build_q_network,
-)
+from controller.policy.contract import ExpectedContract, ModelError, ModelMetadata
+from controller.policy.model_file import build_metadata, build_q_network
 from controller.policy.onnx_policy import PolicyConfig, QPolicy
 
 Weights = list[tuple[np.ndarray, np.ndarray]]

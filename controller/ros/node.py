@@ -50,7 +50,8 @@ from controller.learning.learning_core import OnlineConfig
 from controller.learning.runtime import OnlineRuntime
 from controller.mission.modes import Mode
 from controller.perception.readings import DepthReading, RangeReading, Readings, dock_frame_problem
-from controller.policy.contract import check_model_file, read_weights
+from controller.policy.contract import check_model_file
+from controller.policy.model_file import read_weights
 from controller.policy.onnx_policy import PolicyConfig, QPolicy
 from controller.ros import conversions as rc
 from controller.ros.parameters import (

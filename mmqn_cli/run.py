@@ -9,11 +9,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 from typing import Any
 
-from controller.errors import UserInputError
 from controller.ros.parameters import PARAMS
 
 
@@ -36,43 +34,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the rest goes to rclpy as ROS arguments (-r, -p, --log-level, ...)")
 
 
-def overrides(args: argparse.Namespace) -> list[Any]:
-    from rclpy.parameter import Parameter
-
+def overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The parameters given as flags: they win over the same names set after --ros-args."""
     names = [spec.name for spec in PARAMS] + ["use_sim_time"]
-    return [Parameter(name, value=getattr(args, name)) for name in names if getattr(args, name) is not None]
+    return {name: getattr(args, name) for name in names if getattr(args, name) is not None}
 
 
 def main(args: argparse.Namespace) -> int:
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    from controller.ros.node import ControllerNode
+    from controller.ros.spin import run_node  # rclpy only now: `mmqn run --help` needs no ROS
 
     logging.basicConfig(level=logging.INFO, format="[mmqn run] %(levelname)s %(message)s", stream=sys.stderr)
-    try:
-        rclpy.init(args=["mmqn", "--ros-args", *args.ros_args] if args.ros_args else ["mmqn"])
-    except Exception as error:  # noqa: BLE001 - rcl's argument errors are RCLError, not ValueError
-        raise UserInputError(f"--ros-args {' '.join(args.ros_args)}: rclpy refused them ({error})") from None
-    # Ours, not rclpy's: its handlers shut the context down at once, before the zero twist can go
-    # out. Plain signal.signal works on Humble and Jazzy alike; spin_once's timeout lets the
-    # flag be seen within 0.1 s.
-    stopping: list[int] = []
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda number, _frame: stopping.append(number))
-    node = None
-    try:
-        node = ControllerNode(parameter_overrides=overrides(args), seed=args.seed)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stopping and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-        if rclpy.ok():          # else someone shut the context down: nothing can be published
-            node.stop()
-        if stopping:
-            node.get_logger().info(f"{signal.Signals(stopping[0]).name}: stopped with a zero twist")
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    return run_node(args.ros_args, overrides(args), args.seed)

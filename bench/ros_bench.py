@@ -26,20 +26,7 @@ from bench.report import Result, result
 from controller.core.config import ControllerConfig
 
 RATE_HZ = 30.0
-ECHO = """
-import rclpy
-from geometry_msgs.msg import Twist
-from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import Image
-rclpy.init()
-node = rclpy.create_node("bench_echo")
-pub = node.create_publisher(Twist, "cmd_vel", 10)
-node.create_subscription(Image, "depth/image_raw", lambda m: pub.publish(Twist()), qos_profile_sensor_data)
-try:
-    rclpy.spin(node)
-except KeyboardInterrupt:
-    pass
-"""
+ECHO = [sys.executable, "-m", "hil_sim.standin.echo_node"]   # the baseline: Image in, Twist out
 
 
 class _Side:
@@ -47,20 +34,19 @@ class _Side:
 
     def __init__(self, domain: int) -> None:
         from geometry_msgs.msg import Twist
-        from rclpy.qos import qos_profile_sensor_data
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import BatteryState, Image, Range
 
         from controller.ros import conversions as rc
-        from hil_sim.standin.ros_side import RosSide
+        from hil_sim.standin.ros_side import SENSOR_QOS, RosSide
 
         self.rc, self.Clock = rc, Clock
         self.side = RosSide(domain, "bench_side")   # its own Context, domain, discovery and DDS profile
         self.node, self.executor = self.side.node, self.side.executor
-        self.depth = self.node.create_publisher(Image, "depth/image_raw", qos_profile_sensor_data)
-        self.ir = [self.node.create_publisher(Range, f"ir/{s}", qos_profile_sensor_data)
+        self.depth = self.node.create_publisher(Image, "depth/image_raw", SENSOR_QOS)
+        self.ir = [self.node.create_publisher(Range, f"ir/{s}", SENSOR_QOS)
                    for s in ("left", "center", "right")]
-        self.battery = self.node.create_publisher(BatteryState, "battery_state", qos_profile_sensor_data)
+        self.battery = self.node.create_publisher(BatteryState, "battery_state", SENSOR_QOS)
         self.clock = self.node.create_publisher(Clock, "/clock", 10)
         self.arrivals: list[float] = []
         self.node.create_subscription(Twist, "cmd_vel", lambda m: self.arrivals.append(time.perf_counter()), 10)
@@ -151,7 +137,7 @@ def run(quick: bool = False) -> list[Result]:
     with tempfile.TemporaryDirectory() as tmp:
         path, _ = _model(Path(tmp), config)
         results = {}
-        for name, argv in (("echo", [sys.executable, "-c", ECHO]),
+        for name, argv in (("echo", ECHO),
                            ("node", mmqn_command("run", "--model", str(path), "--control-rate-hz", f"{RATE_HZ:g}",
                                                  "--use-sim-time"))):
             domain = private_domain()

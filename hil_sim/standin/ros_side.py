@@ -13,8 +13,11 @@ from typing import Any
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import qos_profile_sensor_data
 
 from hil_sim.standin.launch import ros_environment
+
+SENSOR_QOS = qos_profile_sensor_data   # what the robot's drivers publish with (best effort, keep last 5)
 
 
 class RosSide:

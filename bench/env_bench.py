@@ -37,12 +37,9 @@ def _steps_per_second(env, steps: int, rng: np.random.Generator) -> float:
 
 def _vector_steps_per_second(steps: int, asynchronous: bool) -> float:
     """Two envs stepped together: in two worker processes, or one after the other here."""
-    import gymnasium as gym
+    from hil_sim.world.vector import default_env, vector_env
 
-    import hil_sim
-
-    kind = gym.vector.AsyncVectorEnv if asynchronous else gym.vector.SyncVectorEnv
-    vec = kind([lambda: gym.make(hil_sim.ENV_ID) for _ in range(2)])
+    vec = vector_env([default_env, default_env], asynchronous=asynchronous)
     try:
         vec.reset(seed=1)
         rng = np.random.default_rng(1)

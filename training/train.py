@@ -18,7 +18,6 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 
@@ -29,6 +28,7 @@ from controller.policy.onnx_policy import EpsilonSchedule, commit_turn, epsilon_
 from controller.state_keys import under_prefix, with_prefix
 from hil_sim.world.env import EnvConfig, ExplorationEnv
 from hil_sim.world.maps import TRAIN_SEEDS
+from hil_sim.world.vector import vector_env
 from training.checkpoint import load_checkpoint, restore_rng, rng_state, save_checkpoint
 from training.config import TrainConfig
 from training.dqn import QNetwork, dqn_update, load_optimizer_state_arrays, optimizer_state_arrays
@@ -140,7 +140,7 @@ class Trainer:
         writer = csv.DictWriter(log, fieldnames=PROGRESS_FIELDS)
         if new_log:
             writer.writeheader()
-        envs = gym.vector.AsyncVectorEnv([_make_env(cfg)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        envs = vector_env([_make_env(cfg)], same_step_autoreset=True)
         t0, start_step, interrupted = time.perf_counter(), self.step, False
         stop = StopRequest.install()
         bar = tqdm(total=cfg.total_steps, initial=self.step, disable=not progress, unit="step", smoothing=0.05)

@@ -116,7 +116,8 @@ def check_groups(groups: dict[str, dict[str, np.ndarray]]) -> None:
 def encode_npz(arrays: dict[str, np.ndarray]) -> bytes:
     """An uncompressed .npz (np.savez) in memory: hashed and written in one piece."""
     buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
+    # numpy's stub reads **arrays as its allow_pickle: bool keyword; these keys are array names.
+    np.savez(buffer, **arrays)  # type: ignore[arg-type]
     return buffer.getvalue()
 
 

@@ -62,7 +62,8 @@ class ControllerConfig:
     docking_timeout_s: float = 120.0      # DOCKING in all (every attempt): HUMAN_ASSIST
     robot_radius: float = 0.175           # m, centre to bumper: the docked pose and the dock exception
     undock_distance: float = 0.3          # m reversed off the dock before turning away
-    near_field_memory_s: float = 3.0      # the shield remembers close returns this long (0: off; controller/safety/near_field.py)
+    # The shield remembers close returns this long (0: off; controller/safety/near_field.py).
+    near_field_memory_s: float = 3.0
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     column_filter: ColumnFilterConfig = field(default_factory=ColumnFilterConfig)
     range_filter: RangeFilterConfig = field(default_factory=RangeFilterConfig)

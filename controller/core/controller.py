@@ -80,7 +80,8 @@ class Controller:
         self._transition: Transition | None = None          # the last one, for diagnostics
         self._velocities = config.action_velocities()
         self._scale = np.float32(policy.metadata.observation_scale)
-        self._tracks = {name: Track(name) for name in ("depth", "ir", "battery", "dock", "bumper")}
+        sensors = ("depth", "ir", "battery", "dock", "bumper")
+        self._tracks: dict[str, Track[Any]] = {name: Track(name) for name in sensors}
         self._perception: Perception | None = None
         self._backoff_until = -math.inf
         self._pressed = False
@@ -124,7 +125,8 @@ class Controller:
                 fault = "non-finite Q-values"
         inputs = ModeInputs(now=now, battery=self._battery(now), charging=self._charging(now),
                             dock_visible=self._tracks["dock"].fresh(now, cfg.sensor_timeout_s), fault=fault,
-                            dock_held=docking.holds_estimate(self._docking, now, self._docking_cfg), dock_failed=docking.failed(self._docking))
+                            dock_held=docking.holds_estimate(self._docking, now, self._docking_cfg),
+                            dock_failed=docking.failed(self._docking))
         self.mode_state, transition, events = step_mode(self.mode_state, inputs, self._modes)
         if transition is not None:
             self._transition = transition
@@ -163,7 +165,7 @@ class Controller:
         if fault is not None:
             return StepSample(None, None, None, None, False, False, False, self.learning)
         assert self._perception is not None
-        depth, ir = self._tracks["depth"].latest, self._tracks["ir"].latest
+        depth, ir = self._tracks["depth"].held(), self._tracks["ir"].held()
         return StepSample(self._perception.ranges, d.action, depth.image, ir.ranges, self._pressed, d.collision,
                           d.vetoed, self.learning)
 
@@ -212,9 +214,9 @@ class Controller:
         cfg, tol = self.config, self.config.future_tolerance_s
         p = cfg.perception
         t = self._tracks
-        if readings.depth is not None:
-            if t["depth"].offer(readings.depth, now, tol, depth_problem(readings.depth, p.columns, p.rows)):
-                self.perceiver.update_depth(readings.depth.image, t["depth"].stamp)
+        depth = readings.depth
+        if depth is not None and t["depth"].offer(depth, now, tol, depth_problem(depth, p.columns, p.rows)):
+            self.perceiver.update_depth(depth.image, t["depth"].stamp)
         if readings.ir is not None and t["ir"].offer(readings.ir, now, tol, range_problem(readings.ir)):
             self.perceiver.update_ir(readings.ir.ranges, t["ir"].stamp)
         t["battery"].offer(readings.battery, now, tol,
@@ -239,20 +241,20 @@ class Controller:
         track = self._tracks["battery"]
         if not track.fresh(now, self.config.battery_timeout_s):
             return None
-        return float(track.latest.percentage)
+        return float(track.held().percentage)
 
     def _charging(self, now: float) -> bool:
         track = self._tracks["battery"]
         if not track.fresh(now, self.config.battery_timeout_s):
             return False
-        b = track.latest
+        b = track.held()
         return bool(b.charging or (math.isfinite(b.current) and b.current > 0.0))
 
     def _bumper_edge(self, now: float) -> tuple[bool, bool]:
         """(pressed, began): the bumper now (a stale reading is not a press) and whether a press
         began this step. The one place the edge is taken: it moves the remembered state on."""
         track = self._tracks["bumper"]
-        pressed = bool(track.latest.pressed) if track.fresh(now, self.config.sensor_timeout_s) else False
+        pressed = bool(track.held().pressed) if track.fresh(now, self.config.sensor_timeout_s) else False
         began = pressed and not self._pressed
         self._pressed = pressed
         return pressed, began
@@ -271,8 +273,9 @@ class Controller:
             self._docking = docking.begin(None, now, self._docking_cfg)
         track = self._tracks["dock"]
         dock = track.latest
-        new = dock is not None and track.stamp > self._docking.seen_at and track.fresh(now, self.config.sensor_timeout_s)
-        detection = docking.DockPose(dock.x, dock.y, dock.yaw) if new else None
+        fresh = track.fresh(now, self.config.sensor_timeout_s)
+        detection = (docking.DockPose(dock.x, dock.y, dock.yaw)
+                     if dock is not None and track.stamp > self._docking.seen_at and fresh else None)
         seen = None
         if self._perception is not None and self._fault is None:
             ir_centre = float(self.perceiver.ir[1])
@@ -386,7 +389,8 @@ def check_policy_matches(config: ControllerConfig, policy: QPolicy) -> None:
     """The action velocities the model was trained with must be the ones we drive."""
     trained = tuple(tuple(float(v) for v in pair) for pair in policy.metadata.action_velocities)
     ours = config.action_velocities()
-    if len(trained) != len(ours) or any(abs(a - b) > 1e-6 for p, q in zip(trained, ours, strict=False) for a, b in zip(p, q, strict=False)):
+    if len(trained) != len(ours) or any(abs(a - b) > 1e-6 for p, q in zip(trained, ours, strict=False)
+                                        for a, b in zip(p, q, strict=False)):
         raise ControllerConfigError(
             f"model {policy.model_id}: action_velocities: expected {ours} (linear_speed, angular_speed), "
             f"found {trained} (model)"

@@ -76,7 +76,8 @@ class FrameReplay:
     def _valid(self, g: np.ndarray) -> np.ndarray:
         """Frame g has a recorded transition to frame g + 1 in the same episode."""
         nxt = g + 1
-        return (nxt < self.next_index) & (self.episode_start[nxt % self.capacity] == self.episode_start[g % self.capacity])
+        same_episode = self.episode_start[nxt % self.capacity] == self.episode_start[g % self.capacity]
+        return (nxt < self.next_index) & same_episode
 
     def _states(self, g: np.ndarray) -> np.ndarray:
         n = self.frames_per_state
@@ -108,6 +109,7 @@ class FrameReplay:
         if n_step == 1:
             return Batch(self._states(g), self.actions[slots].copy(), self.rewards[slots].copy(),
                          self._states(g + 1), self.terminated[slots].astype(np.float32))
+        assert gamma is not None   # checked above for n_step > 1
         returns = self.rewards[slots].astype(np.float64)
         done = self.terminated[slots].copy()
         steps = np.ones(batch_size, dtype=np.int64)

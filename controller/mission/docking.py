@@ -83,7 +83,8 @@ class DockingConfig:
         validation.positive(self, "robot_radius", "staging_distance", "staging_tolerance", "align_tolerance_deg",
                             "lateral_tolerance", "heading_tolerance_deg", "approach_speed", "dock_speed",
                             "contact_speed", "backoff_speed", "turn_gain", "max_turn", "min_turn", "lookahead",
-                            "contact_timeout_s", "phase_timeout_s", "blocked_timeout_s", "dock_margin", "hold_s", "fresh_s",
+                            "contact_timeout_s", "phase_timeout_s", "blocked_timeout_s", "dock_margin", "hold_s",
+                            "fresh_s",
                             "ir_min_range", "undock_distance", "undock_turn_rad", error=ValueError, qualified=False)
         if isinstance(self.attempts, bool) or not isinstance(self.attempts, int) or not 1 <= self.attempts <= 20:
             raise ValueError(f"dock_attempts = {self.attempts!r}: expected an integer in [1, 20]")

@@ -155,7 +155,7 @@ def battery_low(inputs: ModeInputs, state: ModeState, cfg: ModeConfig) -> bool:
 
 def fired(trigger: Trigger, state: ModeState, inputs: ModeInputs, cfg: ModeConfig) -> bool:
     now, in_mode = inputs.now, inputs.now - state.entered_at
-    known = inputs.battery is not None and math.isfinite(inputs.battery)
+    battery = inputs.battery if inputs.battery is not None and math.isfinite(inputs.battery) else None
     if trigger is T.BATTERY_LOW:
         return battery_low(inputs, state, cfg)
     if trigger is T.LEARNING_PAUSED:
@@ -163,7 +163,7 @@ def fired(trigger: Trigger, state: ModeState, inputs: ModeInputs, cfg: ModeConfi
     if trigger is T.DOCK_SEEN:
         return inputs.dock_visible
     if trigger is T.BATTERY_CRITICAL:
-        return known and inputs.battery < cfg.battery_critical
+        return battery is not None and battery < cfg.battery_critical
     if trigger is T.DOCK_LOST:
         return not inputs.dock_held and now - state.last_dock_seen > cfg.dock_lost_s
     if trigger is T.DOCK_FAILED:
@@ -173,7 +173,7 @@ def fired(trigger: Trigger, state: ModeState, inputs: ModeInputs, cfg: ModeConfi
     if trigger is T.CHARGING_LOST:
         return now - state.last_charging > cfg.charging_lost_s
     if trigger is T.BATTERY_RESUMED:
-        return known and inputs.battery >= cfg.battery_resume
+        return battery is not None and battery >= cfg.battery_resume
     if trigger is T.UNDOCKED:
         return in_mode >= cfg.undock_s
     if trigger is T.TIMEOUT:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -60,7 +60,14 @@ class Readings:
     bumper: BumperReading | None = None
 
 
-R = TypeVar("R")
+class Stamped(Protocol):
+    """Every reading carries the time it was taken (seconds, the controller's clock)."""
+
+    @property
+    def stamp(self) -> float: ...
+
+
+R = TypeVar("R", bound=Stamped)
 
 
 class Track(Generic[R]):
@@ -76,7 +83,7 @@ class Track(Generic[R]):
         """Accept `reading` if it is new, in order, not from the future and valid; True if accepted."""
         if reading is None:
             return False
-        stamp = float(reading.stamp)  # type: ignore[attr-defined]
+        stamp = float(reading.stamp)
         if stamp == self.stamp:
             return False  # the same message again: not new data
         if not math.isfinite(stamp):
@@ -97,6 +104,12 @@ class Track(Generic[R]):
 
     def fresh(self, now: float, timeout: float) -> bool:
         return self.latest is not None and self.age(now) <= timeout
+
+    def held(self) -> R:
+        """The newest accepted reading, where the caller knows there is one (after fresh())."""
+        if self.latest is None:
+            raise RuntimeError(f"{self.name}: no reading accepted yet")
+        return self.latest
 
 
 def depth_problem(reading: DepthReading, columns: int, rows: int) -> str | None:

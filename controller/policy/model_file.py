@@ -105,7 +105,7 @@ def build_metadata(weights: Weights, contract: ExpectedContract, *, training_con
     layout = {f.name: getattr(contract, f.name) for f in fields(contract) if f.name != "n_actions"}
     return ModelMetadata(
         format_version=FORMAT_VERSION, ir_bearings_deg=tuple(ir_bearings_deg),
-        action_names=tuple(action_names), action_velocities=action_velocities,
+        action_names=tuple(action_names), action_velocities=tuple(action_velocities),
         observation_scale=scale, training_config=training_config,
         training_config_hash=config_hash(training_config), model_id=model_id_for(weights),
         probe_input=probe_input, probe_output=probe_output, **layout)

@@ -133,7 +133,7 @@ def depth_to_image(depth: np.ndarray, stamp: float, frame_id: str, encoding: str
         rows = np.pad(rows, ((0, 0), (0, row_padding)))
     height, width = depth.shape
     data = array.array("B")
-    data.frombytes(memoryview(rows).cast("B"))   # one copy, straight from the array's buffer
+    data.frombytes(rows.data.cast("B"))   # one copy, straight from the array's buffer
     return Image(header=header(stamp, frame_id), height=height, width=width, encoding=encoding,
                  is_bigendian=int(is_bigendian), step=rows.shape[1], data=data)
 

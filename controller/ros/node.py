@@ -94,7 +94,7 @@ class ControllerNode(Node):
             spec.name, spec.default, ParameterDescriptor(description=spec.description, dynamic_typing=True)).value)
             for spec in PARAMS}
         self.config = config_from_values(self._values)
-        self.policy = QPolicy.load(self._values["model_path"], self.config.expected_contract(),
+        self.policy = QPolicy.load(str(self._values["model_path"]), self.config.expected_contract(),
                                    policy_config or PolicyConfig(), logging.getLogger("mmqn.policy"))
         check_policy_matches(self.config, self.policy)
         self._rng = np.random.default_rng(seed)
@@ -139,18 +139,18 @@ class ControllerNode(Node):
                                f"{self.config.control_rate_hz:g} Hz, memory {self.config.memory_frames}")
 
     def _online_runtime(self) -> OnlineRuntime:
-        path, contract = self._values["model_path"], self.config.expected_contract()
+        path, contract = str(self._values["model_path"]), self.config.expected_contract()
         weights = read_weights(check_model_file(path, contract)[0], path)
-        directory = self._values["checkpoint_dir"]
+        directory = str(self._values["checkpoint_dir"])
         store = None if not directory else CheckpointStore(directory, self.policy.model_id, self.config.memory_frames,
                                                            logger=logging.getLogger("mmqn.checkpoint"))
         return OnlineRuntime(OnlineConfig(), self.config, self.policy, weights, store=store,
-                             checkpoint_period_s=self._values["checkpoint_period_s"],
+                             checkpoint_period_s=float(self._values["checkpoint_period_s"]),
                              logger=logging.getLogger("mmqn.online"))
 
     # -- wiring, with incompatible-QoS reports --------------------------------------------
 
-    def _qos_problem(self, topic: str, side: str):
+    def _qos_problem(self, topic: str, side: str) -> Callable[[Any], None]:
         def report(event: Any) -> None:
             policy = qos_policy_name_from_kind(event.last_policy_kind)
             text = f"{side} QoS incompatible with {event.total_count} endpoint(s), policy {policy}"
@@ -310,7 +310,7 @@ class ControllerNode(Node):
         except UserInputError as error:
             return SetParametersResult(successful=False, reason=str(error))
         self._values, self.config = candidate, config
-        self.runtime.checkpoint_period_s = candidate["checkpoint_period_s"]
+        self.runtime.checkpoint_period_s = float(candidate["checkpoint_period_s"])
         if self.controller is not None:
             apply_runtime_config(self.controller, config)
         return SetParametersResult(successful=True)
@@ -339,10 +339,10 @@ class ControllerNode(Node):
         deadline = time.monotonic() + SAVE_ANSWER_TIMEOUT_S
         await _Until(lambda: future.done() or time.monotonic() > deadline)
         if not future.done():
-            response.success, response.message = False, f"no answer from the checkpoint writer in {SAVE_ANSWER_TIMEOUT_S} s"
+            response.success = False
+            response.message = f"no answer from the checkpoint writer in {SAVE_ANSWER_TIMEOUT_S} s"
         elif future.exception() is not None:
             response.success, response.message = False, str(future.exception())
         else:
             response.success, response.message = True, str(future.result())
         return response
-

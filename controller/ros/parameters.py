@@ -95,8 +95,8 @@ DOCKING_PARAMS: tuple[ParamSpec, ...] = (
     _docking("backoff_speed", "m/s reversing: after a bumper contact, a failed docking attempt and undocking",
              Bounds(0.0, 1.0, above=True)),
     # The base's geometry: the docked pose and the dock exception are built from it.
-    _docking("robot_radius", "metres from the base's centre to its bumper (Kobuki 0.175)", Bounds(0.05, 0.5, above=True),
-             fixed=True),
+    _docking("robot_radius", "metres from the base's centre to its bumper (Kobuki 0.175)",
+             Bounds(0.05, 0.5, above=True), fixed=True),
 )
 
 _MODEL_BOUND = "; must match the model's metadata, fixed once the node runs"

@@ -51,7 +51,8 @@ class NearFieldConfig:
         if len(self.bearings_deg) != 3 or not all(math.isfinite(b) for b in self.bearings_deg):
             raise ValueError(f"NearFieldConfig.bearings_deg = {self.bearings_deg!r}: expected three finite bearings")
         if not (math.isfinite(self.camera_hfov_deg) and 1.0 <= self.camera_hfov_deg <= 170.0):
-            raise ValueError(f"NearFieldConfig.camera_hfov_deg = {self.camera_hfov_deg!r}: expected degrees in [1, 170]")
+            raise ValueError(f"NearFieldConfig.camera_hfov_deg = {self.camera_hfov_deg!r}: "
+                             "expected degrees in [1, 170]")
         if not (math.isfinite(self.camera_forward) and self.camera_forward >= 0):
             raise ValueError(f"NearFieldConfig.camera_forward = {self.camera_forward!r}: expected metres >= 0")
         if not (isinstance(self.column_stride, int) and self.column_stride >= 1):

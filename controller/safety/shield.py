@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ def shield(action: int, ranges: np.ndarray, unknown: np.ndarray, ir_centre: floa
     return ShieldDecision(action, False, "")
 
 
-def shield_perceived(action: int, perceiver, perception, cfg: ShieldConfig,
+def shield_perceived(action: int, perceiver: Any, perception: Any, cfg: ShieldConfig,
                      beside: int | None = None) -> ShieldDecision:
     """shield() on what a controller.perception.perceiver.Perceiver holds now: `perception` (its fused
     ranges), the filtered centre IR, and whether the newest depth frame and the newest centre

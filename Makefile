@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 # torch==2.13.0 is pinned in pyproject (train extra): a looser pin pulls a CUDA build.
 PIP    := $(PY) -m pip --disable-pip-version-check -q
 
-.PHONY: demo test bench clean venv
+.PHONY: demo test lint bench clean venv
 
 $(PY):
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 10), "Python >= 3.10 is required, found " + sys.version.split()[0]'
@@ -28,8 +28,15 @@ venv: $(VENV)/.stamp-$(FULL_EXTRAS)
 demo: $(VENV)/.stamp-$(SIM_EXTRAS)
 	$(VENV)/bin/mmqn demo
 
+# ruff (style and bugs), mypy (controller/ typed) and import-linter (the architecture's contracts
+# in pyproject.toml): any finding fails. `make test` runs it first.
+lint: $(VENV)/.stamp-$(FULL_EXTRAS)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
+	$(VENV)/bin/lint-imports
+
 # pytest exits 5 when it collected no test: that is a broken suite, not a pass.
-test: $(VENV)/.stamp-$(FULL_EXTRAS)
+test: lint
 	@$(PY) -m pytest; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests; failing on purpose"; exit 1; fi; \
 	exit $$rc

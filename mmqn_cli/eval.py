@@ -41,7 +41,8 @@ def main(args: argparse.Namespace) -> int:
         for path in args.sb3:
             candidates += [sb3_candidate(path, args.sb3_memory), sb3_candidate(path, args.sb3_memory, False)]
     rows = evaluate(candidates, args.episodes, args.steps, families)
-    print(f"{'policy':32} {'shield':6} {'coverage':>9} {'seen':>6} {'coll/1000':>9} {'stuck':>6} {'reward':>8} {'vetoes':>7}")
+    print(f"{'policy':32} {'shield':6} {'coverage':>9} {'seen':>6} {'coll/1000':>9} {'stuck':>6} "
+          f"{'reward':>8} {'vetoes':>7}")
     for r in rows:
         print(f"{r['policy']:32} {str(r['shield']):6} {r['coverage']:9.1%} {r['seen']:6.1%} "
               f"{r['collisions_per_1000']:9.2f} {r['stuck_fraction']:6.1%} {r['reward']:8.1f} {r['vetoes']:7.0f}")

@@ -36,7 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a scheduled fault, repeatable: depth:dropout:30-40, ir:nan:5-9, depth:latency=0.3:10-20, "
                              "battery:dead:60 (sensors depth, ir, battery, dock, bumper; kinds dropout, frozen, nan, "
                              "inf, latency=S, dead)")
-    parser.add_argument("--record", type=Path, default=None, help="record the run to this MCAP file (Foxglove opens it)")
+    parser.add_argument("--record", type=Path, default=None,
+                        help="record the run to this MCAP file (Foxglove opens it)")
     parser.add_argument("--summary", type=Path, default=None, help="write the run summary JSON here")
     parser.add_argument("--png", type=Path, default=None, help="write the trajectory PNG here")
     parser.add_argument("--trace", type=Path, default=None,

@@ -11,7 +11,8 @@ from controller.errors import UserInputError
 
 # name -> (module, one-line help). The module has `add_arguments(parser)` and `main(args) -> int`.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("mmqn_cli.demo", "the controller node and the HIL stand-in over ROS 2 in a held-out map: a summary and a PNG"),
+    "demo": ("mmqn_cli.demo",
+             "the controller node and the HIL stand-in over ROS 2 in a held-out map: a summary and a PNG"),
     "map": ("mmqn_cli.map", "generate a seeded map and write it as a PNG"),
     "train": ("mmqn_cli.train", "train the Q-network with DQN in the pybullet world (resumable)"),
     "sb3": ("mmqn_cli.sb3", "train Stable-Baselines3 DQN on the same perception (an outside reference)"),
@@ -21,7 +22,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("mmqn_cli.run", "run the ROS 2 controller node (the shipped model by default); --ros-args pass through"),
     "hil": ("mmqn_cli.hil", "run the pybullet HIL stand-in node that speaks the robot's ROS 2 topics"),
     "dock-trials": ("mmqn_cli.dock_trials", "seeded HIL docking attempts from random starts in view of the dock"),
-    "adapt": ("mmqn_cli.adapt", "online learning vs the frozen model in a held-out map with moved boxes (Figures 9-10)"),
+    "adapt": ("mmqn_cli.adapt",
+              "online learning vs the frozen model in a held-out map with moved boxes (Figures 9-10)"),
     "bench": ("mmqn_cli.bench", "run the benchmark suite, print a table, write bench/results/latest.json"),
 }
 

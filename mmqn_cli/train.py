@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=f"default: {default}")
         elif isinstance(default, tuple):
             item = type(default[0]) if default else str
-            parser.add_argument(flag, nargs="+", type=item, default=None, help=f"default: {' '.join(map(str, default))}")
+            parser.add_argument(flag, nargs="+", type=item, default=None,
+                                help=f"default: {' '.join(map(str, default))}")
         else:
             parser.add_argument(flag, type=type(default), default=None, help=f"default: {default}")
     parser.add_argument("--out", type=Path, default=None, help="run directory (default runs/m<memory>_s<seed>)")

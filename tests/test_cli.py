@@ -31,7 +31,8 @@ def test_unknown_command_is_a_usage_error():
 
 
 def test_importing_the_cli_and_controller_loads_no_torch_pybullet_gymnasium_scipy_or_rclpy():
-    code = ("import sys, controller, controller.core.controller, controller.core.config, controller.policy.reactive, mmqn_cli.main; "
+    code = ("import sys, controller, controller.core.controller, controller.core.config, controller.policy.reactive, "
+            "mmqn_cli.main; "
             "print(sorted(m for m in ('torch', 'pybullet', 'gymnasium', 'scipy', 'rclpy') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

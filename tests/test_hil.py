@@ -178,7 +178,8 @@ def test_incompatible_qos_is_reported_on_diagnostics(tmp_path):
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         side.node.create_subscription(Twist, "cmd_vel", lambda _m: None, latched)
-        strict = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        strict = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL,
                             deadline=Duration(seconds=0.1), liveliness=LivelinessPolicy.MANUAL_BY_TOPIC)
         side.node.create_publisher(Image, "depth/image_raw", strict)   # never publishes: only its QoS matters
 

@@ -98,7 +98,8 @@ def test_state_round_trip_and_refusal():
     state = learner.get_state()
     other = NumpyDQN(q.numpy_weights())
     other.set_state(state)
-    assert other.steps == 1 and all(np.array_equal(a[0], b[0]) for a, b in zip(other.online, learner.online, strict=False))
+    assert other.steps == 1
+    assert all(np.array_equal(a[0], b[0]) for a, b in zip(other.online, learner.online, strict=False))
     broken = dict(state, **{"m.fc0.weight": np.full_like(state["m.fc0.weight"], np.nan)})
     before = other.get_state()
     with pytest.raises(ValueError, match="m.fc0.weight"):

@@ -134,7 +134,8 @@ def test_silence_stops_within_the_timeout_then_motion_resumes(running):
     r.sensors.publish(last_sensor)
     first = len(r.rec.cmds)
     diag_first = len(r.rec.diags)
-    battery_only = lambda: r.sensors.publish(depth=False)
+    def battery_only():
+        return r.sensors.publish(depth=False)
     assert r.side.spin_until(lambda: any(z for _, z, _, _ in r.rec.cmds[first:]), 3.0, every=battery_only)
     stopped_at = next(t for t, z, _, _ in r.rec.cmds[first:] if z)
     assert stopped_at - last_sensor <= TIMEOUT + PERIOD + SLACK
@@ -155,7 +156,8 @@ def test_a_malformed_image_is_refused_and_reported(running):
         r.sensors.depth.publish(Image(header=rc.header(r.side.now(), "camera"), height=60, width=80,
                                       encoding="rgb8", step=240, data=bytes(240 * 60)))
 
-    refused = lambda s: "encoding: expected" in rc.diagnostic_values(s).get("problems.depth", "")
+    def refused(s):
+        return "encoding: expected" in rc.diagnostic_values(s).get("problems.depth", "")
     assert r.side.spin_until(lambda: r.rec.diag_since(start, refused), 5.0, every=bad_depth)
     assert r.process.proc.poll() is None
     drive(r, timeout=5.0)
@@ -204,7 +206,8 @@ def test_an_incompatible_subscriber_is_reported_on_diagnostics(running):
     # cmd_vel is offered volatile: a subscriber that asks for transient-local can never match it.
     qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     sub = r.side.node.create_subscription(Twist, "cmd_vel", lambda _m: None, qos)
-    reported = lambda s: "qos" in str(rc.diagnostic_values(s)) and rc.level_name(s) == "WARN"
+    def reported(s):
+        return "qos" in str(rc.diagnostic_values(s)) and rc.level_name(s) == "WARN"
     assert r.side.spin_until(lambda: r.rec.diag_since(start, reported), 5.0, every=r.sensors.publish)
     values = next(rc.diagnostic_values(s) for s in r.rec.diags[start:] if reported(s))
     assert "incompatible" in values["problems.qos.cmd_vel"]
@@ -235,7 +238,8 @@ def test_sim_time_one_cmd_per_tick_then_sigterm():
     with node_process(args, domain) as process, ros_side(domain) as side:
         rec, sensors = Recorder(side), Sensors(side)
         clock = side.node.create_publisher(Clock, "/clock", 5)
-        matched = lambda: clock.get_subscription_count() > 0 and sensors.depth.get_subscription_count() > 0
+        def matched():
+            return clock.get_subscription_count() > 0 and sensors.depth.get_subscription_count() > 0
         assert side.spin_until(lambda: matched() and side.node.count_publishers("cmd_vel") > 0, 30.0), \
             process.output()
         # A bumper that arrives before the first /clock (the node's time still 0) has no time to

@@ -298,7 +298,8 @@ def test_epsilon_explores_at_its_rate():
 
 def test_same_seed_same_actions_and_a_fixed_draw_pattern():
     q = np.random.default_rng(3).normal(size=(200, 3))
-    run = lambda seed: [epsilon_greedy(row, 0.5, np.random.default_rng(seed)) for row in q]
+    def run(seed):
+        return [epsilon_greedy(row, 0.5, np.random.default_rng(seed)) for row in q]
     assert run(7) == run(7)
     a, b = np.random.default_rng(11), np.random.default_rng(11)
     epsilon_greedy(q[0], 0.0, a)     # exploitation still consumes exactly one random()

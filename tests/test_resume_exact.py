@@ -4,7 +4,8 @@ controller and runtime from it, 1,000 more: the same actions, weights, Adam stat
 On the runtime's deterministic mode (`synchronous=True`): updates applied before the next step,
 swaps at fixed update counts. The robot runs the asynchronous mode, whose update timing
 depends on the machine's load, so exactness is defined on this one (docs/online_learning.md).
-The network is the paper's (400 -> 512 -> 256 -> 3, random weights): about 15 s here. The inputs come from a seeded closed-loop toy world (ToyWorld)
+The network is the paper's (400 -> 512 -> 256 -> 3, random weights): about 15 s here. The inputs come
+from a seeded closed-loop toy world (ToyWorld)
 that the test keeps running across the checkpoint, as the real world goes on while a robot
 restarts; it has fault gaps (the camera goes silent) in both halves and a pause of learning in
 the second, so episode boundaries fall on both sides.

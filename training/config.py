@@ -44,7 +44,8 @@ class TrainConfig:
     double_dqn: bool = False               # choose a' with the online net, value it with the target
     n_step: int = 1                        # rewards summed over n steps before bootstrapping
     turn_commitment: bool = True           # as the controller drives (controller.policy.onnx_policy.commit_turn)
-    proximity_columns: tuple[int, ...] = (0, 80)   # the reward's "closer than 0.5 m" looks here (controller/learning/reward.py)
+    # The reward's "closer than 0.5 m" looks here (controller/learning/reward.py).
+    proximity_columns: tuple[int, ...] = (0, 80)
     side_distance: float = 0.0             # and outside them, closer than this is penalised (0: never)
     new_cell_reward: float = 0.0           # per 0.25 m cell first visited in the episode (0: the paper's reward)
     grad_clip: float = 10.0

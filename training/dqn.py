@@ -57,10 +57,8 @@ def td_loss(q: QNetwork, target: QNetwork, batch: Batch, gamma: float, huber_del
             best_next = target(next_states).gather(1, choice).squeeze(1)
         else:
             best_next = target(next_states).max(dim=1).values
-        if batch.discounts is None:
-            discounts = gamma * (1.0 - terminated)
-        else:   # n-step samples carry gamma^k, 0 after a terminal
-            discounts = torch.from_numpy(batch.discounts)
+        # n-step samples carry gamma^k, 0 after a terminal
+        discounts = gamma * (1.0 - terminated) if batch.discounts is None else torch.from_numpy(batch.discounts)
         td_target = rewards + discounts * best_next
     predicted = q(states).gather(1, actions.unsqueeze(1)).squeeze(1)
     return F.huber_loss(predicted, td_target, delta=huber_delta)

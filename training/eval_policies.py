@@ -71,7 +71,8 @@ def evaluate(candidates: list[Candidate], episodes: int, steps: int, families: t
     rows = []
     try:
         for candidate in candidates:
-            pipeline = ObservationPipeline(candidate.memory_frames, ControllerConfig(memory_frames=candidate.memory_frames),
+            pipeline = ObservationPipeline(candidate.memory_frames,
+                                           ControllerConfig(memory_frames=candidate.memory_frames),
                                            env.config.world.ir.max_range)
             for use_shield in (False, True):
                 results = []

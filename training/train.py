@@ -136,7 +136,8 @@ class Trainer:
         new_log = not log_path.exists() or self.step == 0
         if not new_log:
             truncate_log(log_path, self.step)
-        log = open(log_path, "w" if new_log else "a", newline="")
+        # SIM115 ignored: the log stays open for the whole run (rows appended as it trains), closed in the finally
+        log = open(log_path, "w" if new_log else "a", newline="")  # noqa: SIM115
         writer = csv.DictWriter(log, fieldnames=PROGRESS_FIELDS)
         if new_log:
             writer.writeheader()

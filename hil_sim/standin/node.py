@@ -15,6 +15,7 @@ summary JSON, trajectory PNG and MCAP recording (each atomically).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from typing import Any
@@ -122,10 +123,8 @@ class HilNode:
             values = self.rc.diagnostic_values(status)
             if "vetoes" in values:
                 self.last_diagnostics = values
-                try:
+                with contextlib.suppress(ValueError):
                     self.stats.vetoes.observe(int(values["vetoes"]))
-                except ValueError:
-                    pass
         self._record("diagnostics", msg)
 
     def _on_mode(self, msg: Any) -> None:

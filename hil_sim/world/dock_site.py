@@ -70,7 +70,8 @@ def dock_site_problem(grid: GridMap, dock: DockSite, robot_radius: float,
     if start is not None:
         gap = float(np.min(np.hypot(body[:, 0] - start[0], body[:, 1] - start[1])))
         if gap <= robot_radius:
-            return f"expected the dock clear of the robot's start ({start[0]:.2f}, {start[1]:.2f}), found it {gap:.2f} m away"
+            return (f"expected the dock clear of the robot's start ({start[0]:.2f}, {start[1]:.2f}), "
+                    f"found it {gap:.2f} m away")
     return None
 
 
@@ -148,7 +149,8 @@ def start_room_dock(grid: GridMap, robot_radius: float, near: tuple[float, float
     both neighbours'), facing away from it, valid by dock_site_problem. Kept: those whose docked
     pose the start sees (a clear line) from `near` metres (not at the start, and within the
     room) and whose staging pose is in the start's room (start_room: a clear line alone also
-    passes through aligned doorways, and put rooms 10001's dock two rooms away). Chosen: the one that faces the start most squarely, ties to the nearer:
+    passes through aligned doorways, and put rooms 10001's dock two rooms away). Chosen: the one that
+    faces the start most squarely, ties to the nearer:
     a robot coming from there meets it head-on, so the dock stays in the camera's 58 deg view
     while it approaches the staging pose (a dock seen side-on leaves the view, and the
     docking's dead reckoning gives up after 10 s unseen). None when the start room has no such wall.

@@ -78,7 +78,8 @@ class ExplorationEnv(gym.Env):
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None) -> None:
         if render_mode is not None:
-            raise ConfigError(f"render_mode = {render_mode!r}: expected None (use hil_sim.world.map_render.render_map_png)")
+            raise ConfigError(f"render_mode = {render_mode!r}: expected None "
+                              "(use hil_sim.world.map_render.render_map_png)")
         self.config = config or EnvConfig()
         cam = self.config.world.camera
         self.observation_space = spaces.Dict({

@@ -40,7 +40,8 @@ _DOCK_FRONT = (1.5, 0.75)   # depth, width of the approach area that must be fre
 
 _LAYOUTS: dict[MapFamily, Callable[..., tuple[np.ndarray, list[layouts.Rect]]]] = {
     MapFamily.ROOMS: layouts.layout_rooms, MapFamily.CORRIDORS: layouts.layout_corridors,
-    MapFamily.DEAD_ENDS: layouts.layout_dead_ends, MapFamily.CLUTTERED: layouts.layout_cluttered, MapFamily.PAPER: layouts.layout_paper,
+    MapFamily.DEAD_ENDS: layouts.layout_dead_ends, MapFamily.CLUTTERED: layouts.layout_cluttered,
+    MapFamily.PAPER: layouts.layout_paper,
 }
 
 

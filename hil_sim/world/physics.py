@@ -8,6 +8,7 @@ points tell when it touches something.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 
@@ -303,7 +304,5 @@ class World:
         self.close()
 
     def __del__(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # interpreter shutdown: pybullet may already be gone
             self.close()
-        except Exception:  # interpreter shutdown: pybullet may already be gone
-            pass

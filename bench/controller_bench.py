@@ -1,4 +1,4 @@
-"""Controller figures (DESIGN §8): the full step from 80 x 60 and 640 x 480 frames, and
+"""Controller figures (docs/design.md §8): the full step from 80 x 60 and 640 x 480 frames, and
 batch-1 inference against the bare numpy floor and torch eager."""
 
 from __future__ import annotations

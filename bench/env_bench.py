@@ -1,4 +1,4 @@
-"""Env figures (DESIGN §8): render, physics, full step, and a 2-process vector env."""
+"""Env figures (docs/design.md §8): render, physics, full step, and a 2-process vector env."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""On-robot learning figures (DESIGN §8): the numpy online update of batch 32 against
+"""On-robot learning figures (docs/design.md §8): the numpy online update of batch 32 against
 torch's update of the same network in the same run; the control step's p99 with the
 learner working beside it against the same runtime with learning off (alternating blocks,
 at 50 Hz so the worker is busy); a checkpoint with a full replay."""

@@ -1,4 +1,4 @@
-"""ROS 2 figures (DESIGN §8): sensor message -> cmd_vel over DDS between two processes, at
+"""ROS 2 figures (docs/design.md §8): sensor message -> cmd_vel over DDS between two processes, at
 30 Hz with 640 x 480 16UC1 frames; the node's peak RSS; the control loop's period jitter.
 
 The real node (`mmqn run`) runs in its own process and domain. Latency is measured in

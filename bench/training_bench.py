@@ -1,4 +1,4 @@
-"""Training figures (DESIGN §8): the whole training loop's rate against the env alone,
+"""Training figures (docs/design.md §8): the whole training loop's rate against the env alone,
 and the projected time of a 100,000-step run on this machine."""
 
 from __future__ import annotations

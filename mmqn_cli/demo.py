@@ -1,7 +1,7 @@
 """`mmqn demo`: the controller node and the pybullet HIL stand-in, two processes over DDS.
 
 The shipped model explores a held-out map for four simulated minutes in lockstep, with one
-docking cycle (issue 7): the battery starts just above `battery_low` and drains fast, so the
+docking cycle (docs/docking.md): the battery starts just above `battery_low` and drains fast, so the
 robot seeks the dock, docks, charges to `battery_resume`, undocks and explores on. Then the
 summary is printed beside the reactive baseline on the same map and steps, and the
 trajectory PNG, the summary JSON and an MCAP recording land in demo_output/. Nothing to

@@ -1,4 +1,4 @@
-"""Saves that do not finish (DESIGN §7, issue 6): saves that fail (a file where the directory
+"""Saves that do not finish (docs/design.md §7; docs/checkpoints.md): saves that fail (a file where the directory
 should be, an unwritable directory, a full disk midway, a second writer) raise a clear
 CheckpointError and lose nothing saved before; and the writer SIGKILLed at random moments,
 60 times in a row.

@@ -1,4 +1,4 @@
-"""The robot's checkpoint store (DESIGN §7): round trip, keep 3, the latest pointer, every
+"""The robot's checkpoint store (docs/design.md §7): round trip, keep 3, the latest pointer, every
 kind of damage detected, logged and skipped, allow_pickle=False, and failed saves that
 leave what was saved before intact."""
 

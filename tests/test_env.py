@@ -42,7 +42,8 @@ def test_gymnasium_env_checker_passes_without_warnings():
 
 def test_stable_baselines3_env_checker_passes():
     """SB3's checker passes; its one advice is about the 60 x 80 depth shape, which the
-    issue fixes (the training code feeds the perception vector, not the image, to SB3)."""
+    env's contract fixes (docs/world.md; the training code feeds the perception vector, not the
+    image, to SB3)."""
     from stable_baselines3.common.env_checker import check_env
 
     env = small_env()

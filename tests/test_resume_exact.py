@@ -1,4 +1,4 @@
-"""Exact resume (DESIGN §7, issue 6): 2,000 steps straight == 1,000, checkpoint, a fresh
+"""Exact resume (docs/design.md §7; docs/online_learning.md): 2,000 steps straight == 1,000, checkpoint, a fresh
 controller and runtime from it, 1,000 more: the same actions, weights, Adam state, ε, replay.
 
 On the runtime's deterministic mode (`synchronous=True`): updates applied before the next step,

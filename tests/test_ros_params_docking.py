@@ -1,4 +1,4 @@
-"""The docking and battery parameters of the controller node (issue 7; docs/ros.md).
+"""The docking and battery parameters of the controller node (docs/docking.md; docs/ros.md).
 
 Unit tests of the parameter table need no DDS; one check runs a real node (marker `ros`).
 """

@@ -1,6 +1,6 @@
 """`export(run_dir, out)`: the trained Q-network as the ONNX file the controller checks.
 
-Opset 17, dynamic batch, input `state`, output `q_values`, the metadata of DESIGN §6 with
+Opset 17, dynamic batch, input `state`, output `q_values`, the metadata of docs/design.md §6 with
 a probe, `onnx.checker` clean, and torch against onnxruntime within 1e-5 on random and
 on recorded states (drawn from the run's own replay) before the file is written.
 """

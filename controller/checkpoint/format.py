@@ -1,4 +1,4 @@
-"""The on-disk format of the robot's checkpoints (DESIGN §7): names, encoding, manifest, checks.
+"""The on-disk format of the robot's checkpoints (docs/design.md §7): names, encoding, manifest, checks.
 
 Pure functions over bytes and dicts, and the few disk primitives (a synced write, a directory
 fsync) that `store.py` composes into an atomic save. A

@@ -1,4 +1,4 @@
-"""The robot's crash-safe checkpoint store (DESIGN §7); the format is in format.py beside it.
+"""The robot's crash-safe checkpoint store (docs/design.md §7); the format is in format.py beside it.
 
 A save builds the checkpoint in `.tmp-ckpt-<seq>-*/` inside the store directory, writes and
 fsyncs every file (the manifest last), fsyncs that directory, renames it to `ckpt-<seq>/`,

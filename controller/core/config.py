@@ -1,4 +1,4 @@
-"""The controller's configuration: the ROS parameters of DESIGN §3 and the pieces they set.
+"""The controller's configuration: the ROS parameters of docs/design.md §3 and the pieces they set.
 
 One frozen dataclass, validated at construction; the node maps its parameters onto it.
 """
@@ -42,7 +42,7 @@ class ControllerConfig:
     sensor_timeout_s: float = 0.5
     battery_timeout_s: float = 5.0
     battery_low: float = 0.2
-    # 0.95, the issue's. 0.8 is the documented choice for more exploring time or pack life: a
+    # 0.95, the docking work's default. 0.8 is the documented choice for more exploring time or pack life: a
     # Li-ion pack charges at constant current to about 80 % and then tapers (constant voltage),
     # so the last 15 % take about as long as the first 60 %; cycling 20-80 % also ages the pack
     # least. docs/docking.md.

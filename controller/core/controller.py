@@ -2,7 +2,7 @@
 
 Fusion, filtering, the memory stack, inference, the shield and the mission modes in
 one call, with time and randomness passed in, so a unit test, the gymnasium env, the
-HIL node and the robot run it the same way (DESIGN §2). No threads, no clocks, no I/O.
+HIL node and the robot run it the same way (docs/design.md §2). No threads, no clocks, no I/O.
 """
 
 from __future__ import annotations
@@ -188,7 +188,7 @@ class Controller:
         assert q is not None and self._perception is not None
         if mode is Mode.SEEKING_DOCK and self._scanning(now):
             return Drive(0.0, self.config.angular_speed, LEFT, "seeking: turning in place to look for the dock")
-        # SEEKING_DOCK: a greedy policy circles its trap (DESIGN §10); random actions under the shield break it.
+        # SEEKING_DOCK: a greedy policy circles its trap (docs/design.md §9); random actions under the shield break it.
         epsilon = self._epsilon() if mode is Mode.EXPLORING else self.config.seek_epsilon
         chosen = epsilon_greedy(q, epsilon, self.rng)
         if self.config.turn_commitment:

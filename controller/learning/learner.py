@@ -13,7 +13,7 @@ core fights the control loop and the env for the cores: on this 2-core machine w
 work running, a batch-32 update took 14 ms with two BLAS threads and 2.1 ms with one.
 Float32 throughout (float64 on request), and every Adam pass is an in-place ufunc over preallocated
 buffers, since Adam over the paper network's 337,000 parameters, not the matrix
-products, is what a batch-32 update spends its time on (DESIGN §10).
+products, is what a batch-32 update spends its time on (docs/design.md §9).
 """
 
 from __future__ import annotations

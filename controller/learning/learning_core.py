@@ -77,7 +77,7 @@ def nearest_range(depth: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig, rewa
 
 
 def transition_reward(action: int, sample: StepSample, perception: PerceptionConfig, cfg: RewardConfig) -> float:
-    """DESIGN §1's reward (controller/learning/reward.py, training's function) for `action`, given where it led."""
+    """The reward (docs/design.md §1; controller/learning/reward.py, training's) for `action`, given where it led."""
     assert sample.depth is not None and sample.ir is not None
     return reward(action, nearest_range(sample.depth, sample.ir, perception, cfg), sample.contact, cfg)
 

@@ -1,6 +1,6 @@
-"""Safe swap of learned weights (issue 6): candidate ONNX model, checks, and the rollback watch.
+"""Safe swap of learned weights (docs/online_learning.md): candidate ONNX model, checks, and the rollback watch.
 
-A candidate is the learner's weights as an ONNX graph with the metadata of DESIGN §6 (a new
+A candidate is the learner's weights as an ONNX graph with the metadata of docs/design.md §6 (a new
 model id, the base model's contract and speeds, a fresh probe), loaded through the same
 `QPolicy.from_model` checks as a model file. Then a shadow evaluation on recent transitions:
 the candidate's Q-values must be finite and within a bound, and its TD error on them not far

@@ -1,4 +1,4 @@
-"""The reward of DESIGN §1, in one place; the values are argued in docs/reward.md."""
+"""The reward of docs/design.md §1, in one place; the values are argued in docs/reward.md."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Learning on the robot (issue 6): `OnlineRuntime` wraps `Controller.step` and learns beside it.
+"""Learning on the robot (docs/online_learning.md): `OnlineRuntime` wraps `Controller.step` and learns beside it.
 
     runtime = OnlineRuntime(OnlineConfig(), controller_config, policy, weights, store=store)
     runtime.attach(controller)           # then, on the control thread, every period:

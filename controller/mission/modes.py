@@ -1,4 +1,4 @@
-"""Mission modes (DESIGN §5): one Enum, one transition table, one pure function.
+"""Mission modes (docs/design.md §5): one Enum, one transition table, one pure function.
 
 `step_mode(state, inputs, config)` returns the next state, the transition taken (if
 any) and the events the rest of the controller acts on (pause learning, save a

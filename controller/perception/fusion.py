@@ -1,6 +1,6 @@
 """From raw depth and IR readings to the paper's 80-value perception vector.
 
-One implementation for training and the robot (DESIGN §2): the gymnasium env, the
+One implementation for training and the robot (docs/design.md §2): the gymnasium env, the
 HIL node and the on-robot controller all call these functions.
 """
 

@@ -7,7 +7,7 @@ Two filters, both 1-D random walks per channel (x_k = x_{k-1} + w, w ~ N(0, q dt
 - `RangeFilter` smooths the three IR rangers, one scalar filter per sensor, and keeps REP
   117's -Inf / +Inf / NaN meanings. It runs filterpy's `KalmanFilter` equations (H = 1,
   Joseph-form covariance) on Python floats, and the tests hold it to filterpy to 1e-9:
-  three filterpy objects cost about 35 us a step (a tenth of the step budget, DESIGN §8) for
+  three filterpy objects cost about 35 us a step (a tenth of the step budget, docs/design.md §8) for
   six 1 x 1 matrix products, and importing filterpy pulls in scipy, about 96 MB of the
   controller's 250 MB memory budget.
 
@@ -60,7 +60,7 @@ import numpy as np
 
 from controller.errors import UserInputError
 
-IR_SENSORS = 3  # left, centre, right (DESIGN §1)
+IR_SENSORS = 3  # left, centre, right (docs/design.md §1)
 
 
 def _check_config(owner: object) -> None:
@@ -178,7 +178,7 @@ class ColumnFilter:
 
         # NaN compares False both ways, so this needs no errstate (which costs microseconds).
         # Every array op here costs about half a microsecond on 80 elements: the masks are
-        # written to need as few as the logic allows (the step budget, DESIGN §8).
+        # written to need as few as the logic allows (the step budget, docs/design.md §8).
         valid = z > 0.0
         valid &= z < np.inf
         invalid = ~valid

@@ -1,4 +1,4 @@
-"""The filtered perception, shared by the robot's controller and training (DESIGN §2).
+"""The filtered perception, shared by the robot's controller and training (docs/design.md §2).
 
 Depth frames and IR readings go in with the time they were measured; the perception
 vector of the paper comes out: band minimum -> column Kalman filter, IR Kalman filter,

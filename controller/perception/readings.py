@@ -141,7 +141,7 @@ def battery_note(reading: BatteryReading) -> str | None:
 
     The charging status alone confirms contact with the charger (many drivers leave current
     NaN, and a charger weaker than the load gives a negative net current while docked);
-    a positive current alone confirms it too (DESIGN §5)."""
+    a positive current alone confirms it too (docs/design.md §5)."""
     current = reading.current
     if reading.charging and math.isfinite(current) and current < 0.0:
         return (f"power_supply_status CHARGING/FULL with current = {current:.3f} A (net discharging: "

@@ -1,4 +1,4 @@
-"""The model file contract (DESIGN §6). The same weights fed 3 frames instead of 5, or at
+"""The model file contract (docs/design.md §6). The same weights fed 3 frames instead of 5, or at
 10 Hz instead of 5, are a different policy that no number would flag, so the file carries
 its observation contract and the controller refuses a mismatch, naming both values. Files
 come from outside, so they are checked before onnxruntime sees them: size before reading,

@@ -209,7 +209,7 @@ class EpsilonSchedule:
 def epsilon_greedy(q: np.ndarray, epsilon: float, rng: np.random.Generator) -> int:
     """One rng.random() draw always, and rng.integers only when exploring, so a seeded run
     consumes the generator the same way whatever the Q-values. Ties go to the lowest index
-    (np.argmax). Non-finite Q-values are the caller's to catch (DESIGN §4: they stop the
+    (np.argmax). Non-finite Q-values are the caller's to catch (docs/design.md §4: they stop the
     robot), not something to choose an action from."""
     if not 0.0 <= epsilon <= 1.0:
         raise ValueError(f"epsilon: expected a value in [0, 1], found {epsilon}")
@@ -225,7 +225,7 @@ def commit_turn(chosen: int, previous: int | None, forward: int = 2) -> int:
     The greedy Q-network, like a reactive rule re-decided every step, dithers left-right in
     front of a wall when the two turns' Q-values are nearly equal: in the held-out maps the
     shipped model switched turn direction 1,028 times in one 1,500-step cluttered episode and
-    never left the spot (DESIGN §10). `previous` is the action driven last step (after the
+    never left the spot (docs/design.md §9). `previous` is the action driven last step (after the
     shield), None at the start or after a command that was not the policy's.
     """
     if chosen != forward and previous is not None and previous != forward:

@@ -1,7 +1,7 @@
 """A reactive baseline: turn away from the nearer side, else forward.
 
 It keeps its turn direction until the way ahead is clear: re-deciding every step
-makes it dither in corners (DESIGN §10), which covers far less.
+makes it dither in corners (docs/design.md §9), which covers far less.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """ROS 2 messages <-> the controller's readings and commands: pure functions, both ways.
 
 One implementation for the controller node and the HIL stand-in alike, so a message the
-stand-in builds is read back by the very code that reads a robot driver's (DESIGN §2).
+stand-in builds is read back by the very code that reads a robot driver's (docs/design.md §2).
 Bad messages raise ValueError naming the field, the expected and the found value; the
 node turns that into a refused reading, never a crash.
 
@@ -230,7 +230,7 @@ def bumper_to_bool(reading: BumperReading) -> Bool:
 
 
 def velocity_to_twist(linear: float, angular: float) -> Twist:
-    """A planar command; cmd_vel never carries NaN or Inf (DESIGN §3)."""
+    """A planar command; cmd_vel never carries NaN or Inf (docs/design.md §3)."""
     if not (math.isfinite(linear) and math.isfinite(angular)):
         raise ValueError(f"linear, angular: expected finite m/s and rad/s, found {linear!r}, {angular!r}")
     msg = Twist()
@@ -248,7 +248,7 @@ def zero_twist() -> Twist:
 
 
 def is_zero_twist(msg: Twist) -> bool:
-    """All six components 0: the stop DESIGN §4 asks for."""
+    """All six components 0: the stop docs/design.md §4 asks for."""
     return all(v == 0.0 for v in (msg.linear.x, msg.linear.y, msg.linear.z,
                                   msg.angular.x, msg.angular.y, msg.angular.z))
 

@@ -1,4 +1,4 @@
-"""The ROS 2 controller node (DESIGN §3): a thin adapter over controller.core.controller.Controller.
+"""The ROS 2 controller node (docs/design.md §3): a thin adapter over controller.core.controller.Controller.
 
 Subscriptions only convert and store the latest reading; one timer on the node's clock
 (ROS time under use_sim_time) steps the controller and publishes exactly one cmd_vel per
@@ -120,7 +120,7 @@ class ControllerNode(Node):
         self._cmd = self._publisher(Twist, "cmd_vel", QoSProfile(depth=10))
         self._diag = self._publisher(DiagnosticArray, "diagnostics", QoSProfile(depth=10))
         self._mode_pub = self._publisher(String, "~/mode", MODE_QOS)
-        # The mode's name stays alone on ~/mode (DESIGN §3); each transition, with its reason and
+        # The mode's name stays alone on ~/mode (docs/design.md §3); each transition, with its reason and
         # the battery level, goes out as JSON here, and the request for a person on ~/human_assist.
         self._transition_pub = self._publisher(String, "~/mode_transition", MODE_QOS)
         self._assist_pub = self._publisher(String, "~/human_assist", MODE_QOS)

@@ -1,4 +1,4 @@
-"""The controller node's ROS parameters (DESIGN §3): names, defaults, descriptions, checks.
+"""The controller node's ROS parameters (docs/design.md §3): names, defaults, descriptions, checks.
 
 Free of rclpy so that `mmqn run`'s flags and the node share one table. A value is checked
 twice over: its type here (an integer is a fine double; a bool is not a number), then the

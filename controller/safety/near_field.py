@@ -6,7 +6,7 @@ camera saw on its way past, is still there after a turn or a few steps have take
 view, and a forward step then clips it: the grazes the shield alone let through
 (models/REPORT.md). NearField keeps those returns as points in the robot frame for a few
 seconds, carries them along by the motion the controller commanded (no odometry is
-subscribed, DESIGN §3; over a few seconds dead reckoning from the commands is close enough),
+subscribed, docs/design.md §3; over a few seconds dead reckoning from the commands is close enough),
 and says when one of them lies in the path a forward step would sweep.
 
 Pure numpy; the controller core and the evaluation share it.

@@ -1,4 +1,4 @@
-"""The safety shield (DESIGN §4), independent of the learned policy.
+"""The safety shield (docs/design.md §4), independent of the learned policy.
 
 It never lets the robot drive forward into something close or unknown ahead; it
 turns toward the freer side instead, and counts every veto.

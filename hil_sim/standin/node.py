@@ -1,6 +1,6 @@
 """The HIL stand-in: the pybullet robot as a ROS 2 node that speaks the real robot's topics.
 
-It publishes what the robot's drivers publish (DESIGN §3: depth/image_raw, ir/left|center|
+It publishes what the robot's drivers publish (docs/hil.md's topics: depth/image_raw, ir/left|center|
 right, battery_state, detected_dock_pose, bumper, odom) plus /clock, and drives the robot
 with cmd_vel under a driver watchdog. Two clocks (hil_clock.ClockMode):
 

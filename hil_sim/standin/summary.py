@@ -1,7 +1,7 @@
 """What a HIL run measured, as a summary JSON and a trajectory PNG, both written atomically.
 
 `RunStats` is fed by the node as things happen (wall and sim times passed in, no clocks
-read here); `summary()` turns it into plain numbers. The docking cycle (issue 7) is in it
+read here); `summary()` turns it into plain numbers. The docking cycle (docs/docking.md) is in it
 three ways: the controller's mode transitions with their times, reasons and battery levels,
 the path cut into one segment per mode, and `DockingTally` (contacts, time on them, battery
 range) from the world's ground truth.

@@ -42,7 +42,7 @@ class RobotConfig:
     radius: float = 0.175
     height: float = 0.12
     mass: float = 2.35
-    # Discrete actions of DESIGN §1 as (linear m/s, angular rad/s); 0 left, 1 right, 2 forward.
+    # Discrete actions of docs/design.md §1 as (linear m/s, angular rad/s); 0 left, 1 right, 2 forward.
     # REP 103: positive angular velocity turns left (counter-clockwise seen from above).
     linear_speed: float = 0.25
     angular_speed: float = 0.8
@@ -241,7 +241,7 @@ class WorldConfig:
     dock: DockConfig = field(default_factory=DockConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
     moving: MovingObstacles = field(default_factory=MovingObstacles)
-    # One decision per control period (DESIGN §1 leaves the rate open; docs/world.md).
+    # One decision per control period (the paper leaves the rate open; docs/design.md §1, docs/world.md).
     control_period_s: float = 0.2
     physics_dt: float = 0.02
     # None = the map's seeded start; else (x, y, yaw), checked against the map.

@@ -2,7 +2,7 @@
 
 Observations are raw readings, not the perception vector, so the controller's own
 perception code (fusion, filter, memory stack) turns them into the network's input
-in training exactly as on the robot. No return in `depth` is 0.0 (DESIGN §3a).
+in training exactly as on the robot. No return in `depth` is 0.0 (docs/design.md §1).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ class EnvConfig:
     families: tuple[str, ...] = ALL_FAMILIES
     map_seeds: range = TRAIN_SEEDS
     max_episode_steps: int = 1000
-    # Off by default: ending on contact means the agent never learns to back out (DESIGN §10).
+    # Off by default: ending on contact means the agent never learns to back out (docs/design.md §9).
     terminate_on_collision: bool = False
     random_start: bool = True
     reward: RewardConfig = field(default_factory=RewardConfig)

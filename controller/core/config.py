@@ -35,7 +35,7 @@ class ControllerConfig:
     control_rate_hz: float = 5.0
     learning: bool = False
     epsilon: float | None = None          # None: the paper's schedule while learning, 0 when deployed
-    turn_commitment: bool = True          # a turn keeps its direction until forward (policy.commit_turn)
+    turn_commitment: bool = True          # a turn keeps its direction until forward (onnx_policy.commit_turn)
     safety_stop_distance: float = 0.35
     linear_speed: float = 0.25
     angular_speed: float = 0.8

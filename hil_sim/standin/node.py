@@ -2,7 +2,7 @@
 
 It publishes what the robot's drivers publish (docs/hil.md's topics: depth/image_raw, ir/left|center|
 right, battery_state, detected_dock_pose, bumper, odom) plus /clock, and drives the robot
-with cmd_vel under a driver watchdog. Two clocks (hil_clock.ClockMode):
+with cmd_vel under a driver watchdog. Two clocks (clock.ClockMode):
 
 - lockstep: at sim time t every sensor message goes out stamped t, THEN /clock = t; the
   controller (use_sim_time) steps once and answers with one cmd_vel; only then (or after a

@@ -1,5 +1,5 @@
 """A node of one's own in a private domain, in its own rclpy Context: how the tests and the
-ROS benchmark talk to the real nodes they start (hil_launch), without sharing rclpy's
+ROS benchmark talk to the real nodes they start (launch.py), without sharing rclpy's
 global state."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The controller's configuration: the ROS parameters of DESIGN §3 and the pieces they set.
+"""The controller's configuration: the ROS parameters of docs/design.md §3 and the pieces they set.
 
 One frozen dataclass, validated at construction; the node maps its parameters onto it.
 """
@@ -35,14 +35,14 @@ class ControllerConfig:
     control_rate_hz: float = 5.0
     learning: bool = False
     epsilon: float | None = None          # None: the paper's schedule while learning, 0 when deployed
-    turn_commitment: bool = True          # a turn keeps its direction until forward (policy.commit_turn)
+    turn_commitment: bool = True          # a turn keeps its direction until forward (onnx_policy.commit_turn)
     safety_stop_distance: float = 0.35
     linear_speed: float = 0.25
     angular_speed: float = 0.8
     sensor_timeout_s: float = 0.5
     battery_timeout_s: float = 5.0
     battery_low: float = 0.2
-    # 0.95, the issue's. 0.8 is the documented choice for more exploring time or pack life: a
+    # 0.95, the docking work's default. 0.8 is the documented choice for more exploring time or pack life: a
     # Li-ion pack charges at constant current to about 80 % and then tapers (constant voltage),
     # so the last 15 % take about as long as the first 60 %; cycling 20-80 % also ages the pack
     # least. docs/docking.md.

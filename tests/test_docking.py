@@ -21,7 +21,6 @@ import pytest
 from controller.core.config import ControllerConfig, ControllerConfigError
 from controller.core.controller import Controller
 from controller.mission.docking import (
-    DockingConfig,
     DockingState,
     DockPose,
     Phase,
@@ -51,7 +50,6 @@ from controller.perception.readings import (
     dock_problem,
 )
 from controller.policy.onnx_policy import PolicyConfig, QPolicy
-from controller.safety.shield import ShieldConfig
 from hil_sim.standin.dock_trials import start_in_view
 from hil_sim.world.battery import STATUS_CHARGING, STATUS_FULL
 from hil_sim.world.config import DockConfig, WorldConfig
@@ -142,8 +140,8 @@ def main() -> None:
 
 # -- unit tests: geometry, the state machine, the dock exception, bad input ----------------------
 
-CFG = DockingConfig()
-SHIELD = ShieldConfig()
+CFG = ControllerConfig().docking_config()     # DockingConfig and ShieldConfig have no defaults
+SHIELD = ControllerConfig().shield_config()
 OPEN_RANGES = np.full(80, 3.0, dtype=np.float32)
 NONE_UNKNOWN = np.zeros(80, dtype=bool)
 

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 
-from controller.mission.modes import TRANSITIONS, Event, Mode, ModeConfig, ModeInputs, initial_mode_state, step_mode
+from controller.core.config import ControllerConfig
+from controller.mission.modes import TRANSITIONS, Event, Mode, ModeInputs, initial_mode_state, step_mode
 
-CFG = ModeConfig()
+# ControllerConfig's defaults (ModeConfig has none), with the 3 s undocking this table walk times.
+CFG = replace(ControllerConfig().mode_config(), undock_s=3.0)
 
 
 def inputs(now, battery=0.9, charging=False, dock=False, fault=None):
@@ -107,9 +110,9 @@ def test_table_covers_every_mode_and_targets_are_modes():
 
 def test_bad_config_is_named():
     with pytest.raises(ValueError, match="battery_low"):
-        ModeConfig(battery_low=0.9, battery_resume=0.5)
+        replace(CFG, battery_low=0.9, battery_resume=0.5)
     with pytest.raises(ValueError, match="battery_timeout_s"):
-        ModeConfig(battery_timeout_s=-1.0)
+        replace(CFG, battery_timeout_s=-1.0)
 
 
 def test_critical_battery_while_seeking_calls_a_human_but_a_dock_in_sight_wins():
@@ -151,5 +154,5 @@ def test_every_transition_carries_the_battery_level():
 
 def test_critical_must_lie_below_low():
     with pytest.raises(ValueError, match="battery_critical"):
-        ModeConfig(battery_critical=0.25)
-    ModeConfig(battery_critical=0.0)   # 0 disables it
+        replace(CFG, battery_critical=0.25)
+    replace(CFG, battery_critical=0.0)   # 0 disables it

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from controller.core.config import ControllerConfig, ControllerConfigError
 from controller.learning.reward import FORWARD, LEFT, RIGHT
-from controller.safety.near_field import NearField, NearFieldConfig
+from controller.safety.near_field import NearField
 from tests.test_core import CLEAR_IR, PERIOD, forward_model, make, readings  # noqa: F401 (fixture)
 
+NEAR = ControllerConfig().near_field_config()    # NearFieldConfig has no defaults
 CLEAR = np.array([np.inf, np.inf, np.inf])
 FAR = np.full(80, 3.0)
 
@@ -21,23 +23,23 @@ def right_ir(value: float) -> np.ndarray:
 
 
 def test_a_side_ir_return_at_the_rim_blocks_forward_and_says_which_way_to_turn():
-    near = NearField()
+    near = NearField(NEAR)
     near.observe(right_ir(-np.inf))            # closer than the IR's 0.1 m, 30 deg to the right
     assert near.blocking_turn() == LEFT
-    left = NearField()
+    left = NearField(NEAR)
     left.observe(np.array([0.05, np.inf, np.inf]))
     assert left.blocking_turn() == RIGHT
 
 
 @pytest.mark.parametrize("ir", [CLEAR, np.array([np.nan] * 3), right_ir(1.0), right_ir(0.3)])
 def test_no_return_an_invalid_one_or_one_further_than_near_range_keeps_nothing(ir):
-    near = NearField()
+    near = NearField(NEAR)
     near.observe(ir)
     assert len(near.points) == 0 and near.blocking_turn() is None
 
 
 def test_turning_away_clears_it_and_the_memory_fades():
-    near = NearField()
+    near = NearField(NEAR)
     near.observe(right_ir(-np.inf))
     step = 0.8 * PERIOD                        # the controller's turn rate over one period
     near.move(0.0, step, PERIOD)               # one step to the left: still beside the path
@@ -45,7 +47,7 @@ def test_turning_away_clears_it_and_the_memory_fades():
     for _ in range(8):                          # 8 more: about 80 deg, behind the front half
         near.move(0.0, step, PERIOD)
     assert near.blocking_turn() is None
-    fading = NearField(NearFieldConfig(memory_s=1.0))
+    fading = NearField(replace(NEAR, memory_s=1.0))
     fading.observe(right_ir(-np.inf))
     for _ in range(4):
         fading.move(0.0, 0.0, PERIOD)
@@ -57,7 +59,7 @@ def test_turning_away_clears_it_and_the_memory_fades():
 def test_a_corner_the_camera_saw_blocks_once_it_is_too_close_to_see():
     """At the view's left edge 0.6 m out: clear. The robot turns toward it (now straight ahead,
     0.8 m) and drives 0.5 m; the camera's 0.5 m minimum range has lost it: blocked."""
-    near = NearField()
+    near = NearField(NEAR)
     ranges = FAR.copy()
     ranges[0] = 0.6
     near.observe(CLEAR, ranges)
@@ -69,7 +71,7 @@ def test_a_corner_the_camera_saw_blocks_once_it_is_too_close_to_see():
     assert near.blocking_turn() is not None
     ir_override = FAR.copy()
     ir_override[0] = 0.3                        # below the camera's range: an IR value, which the IR points carry
-    other = NearField()
+    other = NearField(NEAR)
     other.observe(CLEAR, ir_override)
     assert len(other.points) == 0
 
@@ -101,9 +103,9 @@ def test_bad_memory_is_named(value):
                                            ({"camera_hfov_deg": 200.0}, "camera_hfov_deg")])
 def test_bad_near_field_config_is_named(kwargs, needle):
     with pytest.raises(ValueError, match=needle):
-        NearFieldConfig(**kwargs)
+        replace(NEAR, **kwargs)
 
 
 def test_bad_ir_shape_is_named():
     with pytest.raises(ValueError, match=r"ir has shape \(2,\)"):
-        NearField().observe(np.array([1.0, 2.0]))
+        NearField(NEAR).observe(np.array([1.0, 2.0]))

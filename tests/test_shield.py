@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from controller.core.config import ControllerConfig
 from controller.learning.reward import FORWARD, LEFT, RIGHT
-from controller.safety.shield import ShieldConfig, shield
+from controller.safety.shield import shield
 
-CFG = ShieldConfig(stop_distance=0.35)
+CFG = replace(ControllerConfig().shield_config(), stop_distance=0.35)
 CLEAR = np.full(80, 3.0, dtype=np.float32)
 KNOWN = np.zeros(80, dtype=bool)
 
@@ -48,7 +51,7 @@ def test_turns_are_never_vetoed():
 
 def test_bad_stop_distance_is_named():
     with pytest.raises(ValueError, match="safety_stop_distance"):
-        ShieldConfig(stop_distance=-0.1)
+        replace(CFG, stop_distance=-0.1)
 
 
 @pytest.mark.parametrize("ir, ir_valid, vetoed", [

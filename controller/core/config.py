@@ -1,6 +1,9 @@
-"""The controller's configuration: the ROS parameters of DESIGN §3 and the pieces they set.
+"""The controller's configuration: the ROS parameters (docs/ros.md) and the pieces they set.
 
-One frozen dataclass, validated at construction; the node maps its parameters onto it.
+One frozen dataclass, validated at construction; the node maps its parameters onto it. It is
+the one source of every default: the sub-configs it builds (ModeConfig, DockingConfig,
+ShieldConfig, NearFieldConfig) have none of their own, so build them with its *_config()
+methods.
 """
 
 from __future__ import annotations
@@ -62,7 +65,41 @@ class ControllerConfig:
     docking_timeout_s: float = 120.0      # DOCKING in all (every attempt): HUMAN_ASSIST
     robot_radius: float = 0.175           # m, centre to bumper: the docked pose and the dock exception
     undock_distance: float = 0.3          # m reversed off the dock before turning away
-    near_field_memory_s: float = 3.0      # the shield remembers close returns this long (0: off; controller/safety/near_field.py)
+    near_field_memory_s: float = 3.0      # the shield remembers close returns this long (0: off)
+    # The mission modes' (controller/mission/modes.py).
+    dock_lost_s: float = 3.0              # DOCKING without the dock in view (nor held) this long: SEEKING_DOCK
+    charging_lost_s: float = 2.0          # CHARGING without a charging BatteryState this long: SEEKING_DOCK
+    # The docking state machine's (controller/mission/docking.py; docs/docking.md).
+    dock_staging_tolerance: float = 0.06  # m: close enough to the staging point to align
+    dock_align_tolerance_deg: float = 3.0  # heading error at which DRIVE_IN starts
+    dock_lateral_tolerance: float = 0.035  # m off the dock's axis in the last dock_lookahead: back off and retry
+    dock_heading_tolerance_deg: float = 12.0  # heading error in the last dock_lookahead: back off and retry
+    dock_approach_speed: float = 0.15     # m/s to the staging pose
+    dock_contact_speed: float = 0.02      # m/s, creeping at the face while charging is confirmed
+    dock_min_turn: float = 0.15           # rad/s: below this a differential base stalls
+    dock_lookahead: float = 0.25          # m along the axis the drive-in steers toward
+    dock_phase_timeout_s: float = 30.0    # any one phase longer than this: the attempt failed
+    dock_blocked_timeout_s: float = 4.0   # something between robot and dock this long: the attempt failed
+    dock_hold_s: float = 10.0             # dead reckoning trusted this long in APPROACH/ALIGN
+    dock_fresh_s: float = 1.0             # DRIVE_IN starts only on a detection this recent
+    dock_detection_weight: float = 0.5    # a new detection's weight against the carried estimate
+    dock_margin: float = 0.12             # m: readings this much nearer than the dock are obstacles
+    dock_ir_min_range: float = 0.2        # m: an IR -Inf (too close) is the dock only this near
+    undock_turn_rad: float = math.pi      # UNDOCKING turns away this far after reversing
+    # The shield's near-field memory (controller/safety/near_field.py).
+    near_field_bearings_deg: tuple[float, float, float] = (30.0, 0.0, -30.0)   # IR left, centre, right (REP 103)
+    near_field_ir_min_range: float = 0.1  # m: an IR -Inf (closer than this) is kept at half of it
+    near_field_near_range: float = 0.25   # m from the rim: IR returns beyond this are not kept
+    near_field_margin: float = 0.03       # m of lateral clearance beyond robot_radius
+    near_field_ahead: float = 0.1         # m of forward travel a kept point must leave free
+    # Camera returns nearer than near_field_depth_near are kept too (the nearest of each block of
+    # near_field_column_stride columns), since a camera with a 0.5 m minimum range loses a corner it
+    # drives past; 1.5 m, so one that a zigzag brings into the blind wedge beside the body is kept
+    # from where it was last seen (0.8 m missed some, models/REPORT.md).
+    near_field_camera_hfov_deg: float = 58.0
+    near_field_camera_forward: float = 0.1  # m, lens ahead of the robot's centre
+    near_field_depth_near: float = 1.5
+    near_field_column_stride: int = 4
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     column_filter: ColumnFilterConfig = field(default_factory=ColumnFilterConfig)
     range_filter: RangeFilterConfig = field(default_factory=RangeFilterConfig)
@@ -73,7 +110,17 @@ class ControllerConfig:
         _positive(self, "control_rate_hz", "safety_stop_distance", "linear_speed", "angular_speed",
                   "sensor_timeout_s", "battery_timeout_s", "future_tolerance_s", "backoff_s",
                   "backoff_speed", "dock_speed", "dock_turn_gain", "dock_staging_distance", "dock_contact_timeout_s",
-                  "seek_timeout_s", "docking_timeout_s", "robot_radius", "undock_distance")
+                  "seek_timeout_s", "docking_timeout_s", "robot_radius", "undock_distance", "dock_lost_s",
+                  "charging_lost_s", "dock_staging_tolerance", "dock_align_tolerance_deg", "dock_lateral_tolerance",
+                  "dock_heading_tolerance_deg", "dock_approach_speed", "dock_contact_speed", "dock_min_turn",
+                  "dock_lookahead", "dock_phase_timeout_s", "dock_blocked_timeout_s", "dock_hold_s", "dock_fresh_s",
+                  "dock_margin", "dock_ir_min_range", "undock_turn_rad", "near_field_ir_min_range",
+                  "near_field_near_range", "near_field_ahead", "near_field_depth_near")
+        validation.non_negative(self, "near_field_margin", "near_field_camera_forward", error=ControllerConfigError,
+                                qualified=False)
+        if not (validation.is_number(self.dock_detection_weight) and 0.0 < self.dock_detection_weight <= 1.0):
+            raise ControllerConfigError(f"dock_detection_weight = {self.dock_detection_weight!r}: expected a weight "
+                                        "in (0, 1]")
         if self.control_rate_hz > 100:
             raise ControllerConfigError(f"control_rate_hz = {self.control_rate_hz!r}: expected at most 100 Hz")
         if not (validation.is_number(self.seek_epsilon) and 0.0 <= self.seek_epsilon <= 1.0):
@@ -89,6 +136,7 @@ class ControllerConfig:
                                         "[0, 10] (0 = off)")
         try:
             self.mode_config()
+            self.near_field_config()
             self.shield_config()
             self.docking_config()
         except ValueError as err:
@@ -108,14 +156,22 @@ class ControllerConfig:
         return ModeConfig(battery_low=self.battery_low, battery_resume=self.battery_resume,
                           battery_critical=self.battery_critical, battery_timeout_s=self.battery_timeout_s,
                           seek_timeout_s=self.seek_timeout_s, docking_timeout_s=self.docking_timeout_s,
+                          dock_lost_s=self.dock_lost_s, charging_lost_s=self.charging_lost_s,
                           undock_s=back_s + turn_s)
 
     def docking_config(self) -> DockingConfig:
-        return DockingConfig(robot_radius=self.robot_radius, staging_distance=self.dock_staging_distance,
-                             dock_speed=self.dock_speed, backoff_speed=self.backoff_speed,
-                             turn_gain=self.dock_turn_gain, max_turn=self.angular_speed,
-                             contact_timeout_s=self.dock_contact_timeout_s, attempts=self.dock_attempts,
-                             undock_distance=self.undock_distance)
+        return DockingConfig(
+            robot_radius=self.robot_radius, staging_distance=self.dock_staging_distance,
+            staging_tolerance=self.dock_staging_tolerance, align_tolerance_deg=self.dock_align_tolerance_deg,
+            lateral_tolerance=self.dock_lateral_tolerance, heading_tolerance_deg=self.dock_heading_tolerance_deg,
+            approach_speed=self.dock_approach_speed, dock_speed=self.dock_speed,
+            contact_speed=self.dock_contact_speed, backoff_speed=self.backoff_speed, turn_gain=self.dock_turn_gain,
+            max_turn=self.angular_speed, min_turn=self.dock_min_turn, lookahead=self.dock_lookahead,
+            contact_timeout_s=self.dock_contact_timeout_s, phase_timeout_s=self.dock_phase_timeout_s,
+            blocked_timeout_s=self.dock_blocked_timeout_s, attempts=self.dock_attempts, hold_s=self.dock_hold_s,
+            fresh_s=self.dock_fresh_s, detection_weight=self.dock_detection_weight, dock_margin=self.dock_margin,
+            ir_min_range=self.dock_ir_min_range, undock_distance=self.undock_distance,
+            undock_turn_rad=self.undock_turn_rad)
 
     def shield_config(self) -> ShieldConfig:
         p = self.perception
@@ -124,7 +180,12 @@ class ControllerConfig:
                             left_columns=(l0, l1), right_columns=(r0, r1))
 
     def near_field_config(self) -> NearFieldConfig:
-        return NearFieldConfig(robot_radius=self.robot_radius, memory_s=float(self.near_field_memory_s))
+        return NearFieldConfig(
+            robot_radius=self.robot_radius, bearings_deg=self.near_field_bearings_deg,
+            min_range=self.near_field_ir_min_range, near_range=self.near_field_near_range,
+            margin=self.near_field_margin, ahead=self.near_field_ahead, memory_s=float(self.near_field_memory_s),
+            camera_hfov_deg=self.near_field_camera_hfov_deg, camera_forward=self.near_field_camera_forward,
+            depth_near=self.near_field_depth_near, column_stride=self.near_field_column_stride)
 
     def expected_contract(self) -> ExpectedContract:
         p = self.perception

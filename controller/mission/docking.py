@@ -53,38 +53,41 @@ TURNING_PHASES = (Phase.APPROACH, Phase.ALIGN)
 
 @dataclass(frozen=True)
 class DockingConfig:
-    robot_radius: float = 0.175           # m, centre to bumper (Kobuki)
-    staging_distance: float = 0.5         # m, docked pose to staging pose along the dock's normal
-    staging_tolerance: float = 0.06       # m: close enough to the staging point to align
-    align_tolerance_deg: float = 3.0      # heading error at which DRIVE_IN starts
-    lateral_tolerance: float = 0.035      # m off the dock's axis during DRIVE_IN: back off and retry
-    heading_tolerance_deg: float = 12.0   # heading error during DRIVE_IN: back off and retry
-    approach_speed: float = 0.15          # m/s to the staging pose
-    dock_speed: float = 0.08              # m/s, the final approach
-    contact_speed: float = 0.02           # m/s, creeping at the face while charging is confirmed
-    backoff_speed: float = 0.1            # m/s reverse
-    turn_gain: float = 1.5                # rad/s per rad of bearing error
-    max_turn: float = 0.8                 # rad/s
-    min_turn: float = 0.15                # rad/s: below this a differential base stalls
-    lookahead: float = 0.25               # m along the axis the drive-in steers toward
-    contact_timeout_s: float = 3.0        # at the face without charging: this attempt failed
-    phase_timeout_s: float = 30.0         # any one phase longer than this: this attempt failed
-    blocked_timeout_s: float = 4.0        # something between robot and dock this long: failed
-    attempts: int = 3                     # tries before FAILED (HUMAN_ASSIST)
-    hold_s: float = 10.0                  # dead reckoning trusted this long in APPROACH/ALIGN
-    fresh_s: float = 1.0                  # DRIVE_IN starts only on a detection this recent
-    detection_weight: float = 0.5         # a new detection's weight against the carried estimate
-    dock_margin: float = 0.12             # m: readings this much nearer than the dock are obstacles
-    ir_min_range: float = 0.2             # m: an IR -Inf (too close) is the dock only this near
-    undock_distance: float = 0.3          # m reversed off the dock before turning away
-    undock_turn_rad: float = math.pi      # then turn away this far
+    """No defaults: controller.core.config.ControllerConfig holds them (its dock_* fields, same
+    meaning) and builds this with docking_config()."""
+    robot_radius: float                   # m, centre to bumper
+    staging_distance: float               # m, docked pose to staging pose along the dock's normal
+    staging_tolerance: float              # m: close enough to the staging point to align
+    align_tolerance_deg: float            # heading error at which DRIVE_IN starts
+    lateral_tolerance: float              # m off the dock's axis in the last `lookahead`: back off and retry
+    heading_tolerance_deg: float          # heading error in the last `lookahead`: back off and retry
+    approach_speed: float                 # m/s to the staging pose
+    dock_speed: float                     # m/s, the final approach
+    contact_speed: float                  # m/s, creeping at the face while charging is confirmed
+    backoff_speed: float                  # m/s reverse
+    turn_gain: float                      # rad/s per rad of bearing error
+    max_turn: float                       # rad/s
+    min_turn: float                       # rad/s: below this a differential base stalls
+    lookahead: float                      # m along the axis the drive-in steers toward
+    contact_timeout_s: float              # at the face without charging: this attempt failed
+    phase_timeout_s: float                # any one phase longer than this: this attempt failed
+    blocked_timeout_s: float              # something between robot and dock this long: failed
+    attempts: int                         # tries before FAILED (HUMAN_ASSIST)
+    hold_s: float                         # dead reckoning trusted this long in APPROACH/ALIGN
+    fresh_s: float                        # DRIVE_IN starts only on a detection this recent
+    detection_weight: float               # a new detection's weight against the carried estimate
+    dock_margin: float                    # m: readings this much nearer than the dock are obstacles
+    ir_min_range: float                   # m: an IR -Inf (too close) is the dock only this near
+    undock_distance: float                # m reversed off the dock before turning away
+    undock_turn_rad: float                # then turn away this far
 
     def __post_init__(self) -> None:
         validation.positive(self, "robot_radius", "staging_distance", "staging_tolerance", "align_tolerance_deg",
                             "lateral_tolerance", "heading_tolerance_deg", "approach_speed", "dock_speed",
                             "contact_speed", "backoff_speed", "turn_gain", "max_turn", "min_turn", "lookahead",
-                            "contact_timeout_s", "phase_timeout_s", "blocked_timeout_s", "dock_margin", "hold_s", "fresh_s",
-                            "ir_min_range", "undock_distance", "undock_turn_rad", error=ValueError, qualified=False)
+                            "contact_timeout_s", "phase_timeout_s", "blocked_timeout_s", "dock_margin", "hold_s",
+                            "fresh_s", "ir_min_range", "undock_distance", "undock_turn_rad",
+                            error=ValueError, qualified=False)
         if isinstance(self.attempts, bool) or not isinstance(self.attempts, int) or not 1 <= self.attempts <= 20:
             raise ValueError(f"dock_attempts = {self.attempts!r}: expected an integer in [1, 20]")
         if not 0.0 < self.detection_weight <= 1.0:

@@ -88,15 +88,17 @@ LISTENS: dict[Mode, tuple[Trigger, ...]] = {
 
 @dataclass(frozen=True)
 class ModeConfig:
-    battery_low: float = 0.2
-    battery_resume: float = 0.95
-    battery_critical: float = 0.1     # below it, SEEKING_DOCK calls a human; 0 = never
-    battery_timeout_s: float = 5.0
-    seek_timeout_s: float = 600.0
-    docking_timeout_s: float = 120.0
-    dock_lost_s: float = 3.0
-    charging_lost_s: float = 2.0
-    undock_s: float = 3.0
+    """No defaults: controller.core.config.ControllerConfig holds them and builds this with
+    mode_config() (undock_s from its undocking distance, speed and turn)."""
+    battery_low: float
+    battery_resume: float
+    battery_critical: float           # below it, SEEKING_DOCK calls a human; 0 = never
+    battery_timeout_s: float
+    seek_timeout_s: float
+    docking_timeout_s: float
+    dock_lost_s: float
+    charging_lost_s: float
+    undock_s: float
 
     def __post_init__(self) -> None:
         validation.positive(self, "battery_timeout_s", "seek_timeout_s", "docking_timeout_s", "dock_lost_s",

@@ -23,21 +23,21 @@ from controller.learning.reward import LEFT, RIGHT
 
 @dataclass(frozen=True)
 class NearFieldConfig:
-    robot_radius: float = 0.175                           # m, centre to rim, where the IR rangers sit
-    bearings_deg: tuple[float, float, float] = (30.0, 0.0, -30.0)   # left, centre, right (REP 103)
-    min_range: float = 0.1                                # an IR -Inf (closer than this) is put at half of it
-    near_range: float = 0.25                              # returns beyond this, from the rim, are not kept
-    margin: float = 0.03                                  # lateral clearance beyond the radius
-    ahead: float = 0.1                                    # m of forward travel a kept point must leave free
-    memory_s: float = 3.0                                 # how long a point is kept (0: off)
+    """No defaults: controller.core.config.ControllerConfig holds them (robot_radius,
+    near_field_memory_s and its near_field_* fields) and builds this with near_field_config()."""
+    robot_radius: float                   # m, centre to rim, where the IR rangers sit
+    bearings_deg: tuple[float, float, float]   # left, centre, right (REP 103)
+    min_range: float                      # an IR -Inf (closer than this) is put at half of it
+    near_range: float                     # returns beyond this, from the rim, are not kept
+    margin: float                         # lateral clearance beyond the radius
+    ahead: float                          # m of forward travel a kept point must leave free
+    memory_s: float                       # how long a point is kept (0: off)
     # The depth camera: its returns nearer than depth_near are kept too (the nearest of each
-    # block of column_stride columns), since a camera with a 0.5 m minimum range loses a
-    # corner it drives past; 1.5 m, so one that a zigzag brings into the blind wedge beside
-    # the body is kept from where it was last seen (0.8 m missed some, models/REPORT.md).
-    camera_hfov_deg: float = 58.0
-    camera_forward: float = 0.1                           # m, lens ahead of the robot's centre
-    depth_near: float = 1.5
-    column_stride: int = 4
+    # block of column_stride columns).
+    camera_hfov_deg: float
+    camera_forward: float                 # m, lens ahead of the robot's centre
+    depth_near: float
+    column_stride: int
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.memory_s) and self.memory_s >= 0):
@@ -51,7 +51,8 @@ class NearFieldConfig:
         if len(self.bearings_deg) != 3 or not all(math.isfinite(b) for b in self.bearings_deg):
             raise ValueError(f"NearFieldConfig.bearings_deg = {self.bearings_deg!r}: expected three finite bearings")
         if not (math.isfinite(self.camera_hfov_deg) and 1.0 <= self.camera_hfov_deg <= 170.0):
-            raise ValueError(f"NearFieldConfig.camera_hfov_deg = {self.camera_hfov_deg!r}: expected degrees in [1, 170]")
+            raise ValueError(f"NearFieldConfig.camera_hfov_deg = {self.camera_hfov_deg!r}: expected degrees in "
+                             "[1, 170]")
         if not (math.isfinite(self.camera_forward) and self.camera_forward >= 0):
             raise ValueError(f"NearFieldConfig.camera_forward = {self.camera_forward!r}: expected metres >= 0")
         if not (isinstance(self.column_stride, int) and self.column_stride >= 1):
@@ -61,7 +62,7 @@ class NearFieldConfig:
 class NearField:
     """Kept returns as points (x ahead, y left, age) in the robot frame, in three flat arrays."""
 
-    def __init__(self, cfg: NearFieldConfig = NearFieldConfig()) -> None:
+    def __init__(self, cfg: NearFieldConfig) -> None:
         self.cfg = cfg
         self._bearings = np.radians(np.asarray(cfg.bearings_deg, dtype=np.float64))
         self._tan_for: int | None = None             # the column count _tangents() was built for

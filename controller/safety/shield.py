@@ -16,10 +16,12 @@ from controller.learning.reward import FORWARD, LEFT, RIGHT
 
 @dataclass(frozen=True)
 class ShieldConfig:
-    stop_distance: float = 0.35          # safety_stop_distance, metres, from the rim (IR) or camera
-    ahead_columns: tuple[int, int] = (20, 60)   # the centre IR sensor's section
-    left_columns: tuple[int, int] = (0, 20)
-    right_columns: tuple[int, int] = (60, 80)
+    """No defaults: controller.core.config.ControllerConfig builds this with shield_config()
+    (the columns are its perception's IR sections)."""
+    stop_distance: float                 # safety_stop_distance, metres, from the rim (IR) or camera
+    ahead_columns: tuple[int, int]       # the centre IR sensor's section
+    left_columns: tuple[int, int]
+    right_columns: tuple[int, int]
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.stop_distance) and 0.0 < self.stop_distance < 5.0):

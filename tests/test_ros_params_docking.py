@@ -25,9 +25,11 @@ from controller.ros.parameters import (
 from tests.controller_fixtures import load_policy, write_model
 
 # ControllerConfig's docking and battery fields (docs/docking.md) that must be parameters.
-DOCKING_FIELDS = ("battery_critical", "seek_timeout_s", "seek_epsilon", "seek_scan_period_s", "docking_timeout_s", "dock_attempts",
-                  "dock_contact_timeout_s", "dock_staging_distance", "dock_speed", "dock_turn_gain",
-                  "undock_distance", "backoff_speed", "robot_radius")
+DOCKING_FIELDS = ("battery_critical", "seek_timeout_s", "seek_epsilon", "seek_scan_period_s", "docking_timeout_s",
+                  "dock_attempts", "dock_contact_timeout_s", "dock_staging_distance", "dock_speed", "dock_turn_gain",
+                  "undock_distance", "backoff_speed", "robot_radius", "dock_pursuit_lateral_factor",
+                  "dock_pursuit_heading_deg", "dock_staged_short_factor", "dock_passed_factor",
+                  "dock_passed_bearing_deg", "dock_approach_turn_deg", "dock_pursuit_min_distance")
 
 
 def defaults() -> dict:

@@ -32,6 +32,24 @@ def _positive(owner: object, *names: str) -> None:
     validation.positive(owner, *names, error=ControllerConfigError, qualified=False)
 
 
+# The docking state machine's tolerances that were bare numbers in docking.py, now ROS
+# parameters: name -> (low, high, low exclusive). ControllerConfig checks them against these
+# ranges, and controller/ros/parameters.py takes its ranges from here.
+DOCK_TOLERANCES: dict[str, tuple[float, float, bool]] = {
+    "dock_pursuit_lateral_factor": (0.0, 10.0, False),
+    "dock_pursuit_heading_deg": (0.0, 90.0, True),
+    "dock_staged_short_factor": (0.0, 10.0, False),
+    "dock_passed_factor": (0.0, 10.0, False),
+    "dock_passed_bearing_deg": (0.0, 180.0, True),
+    "dock_approach_turn_deg": (0.0, 180.0, True),
+    "dock_pursuit_min_distance": (0.0, 0.5, True),
+}
+
+
+def range_text(low: float, high: float, above: bool) -> str:
+    return f"a number in {'(' if above else '['}{low:g}, {high:g}]"
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     memory_frames: int = 5
@@ -86,6 +104,15 @@ class ControllerConfig:
     dock_margin: float = 0.12             # m: readings this much nearer than the dock are obstacles
     dock_ir_min_range: float = 0.2        # m: an IR -Inf (too close) is the dock only this near
     undock_turn_rad: float = math.pi      # UNDOCKING turns away this far after reversing
+    # ... and its tolerances that were bare numbers there (ROS parameters; ranges in DOCK_TOLERANCES):
+    dock_pursuit_lateral_factor: float = 2.5  # DRIVE_IN before the last dock_lookahead: off the axis by more
+    #                                           than dock_lateral_tolerance + this x dock_staging_tolerance fails
+    dock_pursuit_heading_deg: float = 35.0  # DRIVE_IN before the last dock_lookahead: heading error that fails
+    dock_staged_short_factor: float = 2.5  # APPROACH blocked within this x dock_staging_tolerance: align there
+    dock_passed_factor: float = 2.0       # APPROACH within this x dock_staging_tolerance, and ...
+    dock_passed_bearing_deg: float = 60.0  # ... the staging point more than this off the heading: passed, align
+    dock_approach_turn_deg: float = 20.0  # APPROACH turns in place while the staging point is this far off
+    dock_pursuit_min_distance: float = 0.05  # m: a pursuit point this near steers along the axis instead
     # The shield's near-field memory (controller/safety/near_field.py).
     near_field_bearings_deg: tuple[float, float, float] = (30.0, 0.0, -30.0)   # IR left, centre, right (REP 103)
     near_field_ir_min_range: float = 0.1  # m: an IR -Inf (closer than this) is kept at half of it
@@ -134,6 +161,10 @@ class ControllerConfig:
         if not (validation.is_number(self.near_field_memory_s) and 0.0 <= self.near_field_memory_s <= 10.0):
             raise ControllerConfigError(f"near_field_memory_s = {self.near_field_memory_s!r}: expected seconds in "
                                         "[0, 10] (0 = off)")
+        for name, (low, high, above) in DOCK_TOLERANCES.items():
+            value = getattr(self, name)
+            if not (validation.is_number(value) and (value > low if above else value >= low) and value <= high):
+                raise ControllerConfigError(f"{name} = {value!r}: expected {range_text(low, high, above)}")
         try:
             self.mode_config()
             self.near_field_config()
@@ -171,7 +202,11 @@ class ControllerConfig:
             blocked_timeout_s=self.dock_blocked_timeout_s, attempts=self.dock_attempts, hold_s=self.dock_hold_s,
             fresh_s=self.dock_fresh_s, detection_weight=self.dock_detection_weight, dock_margin=self.dock_margin,
             ir_min_range=self.dock_ir_min_range, undock_distance=self.undock_distance,
-            undock_turn_rad=self.undock_turn_rad)
+            undock_turn_rad=self.undock_turn_rad,
+            pursuit_lateral_factor=self.dock_pursuit_lateral_factor,
+            pursuit_heading_deg=self.dock_pursuit_heading_deg, staged_short_factor=self.dock_staged_short_factor,
+            passed_factor=self.dock_passed_factor, passed_bearing_deg=self.dock_passed_bearing_deg,
+            approach_turn_deg=self.dock_approach_turn_deg, pursuit_min_distance=self.dock_pursuit_min_distance)
 
     def shield_config(self) -> ShieldConfig:
         p = self.perception

@@ -80,14 +80,25 @@ class DockingConfig:
     ir_min_range: float                   # m: an IR -Inf (too close) is the dock only this near
     undock_distance: float                # m reversed off the dock before turning away
     undock_turn_rad: float                # then turn away this far
+    pursuit_lateral_factor: float         # DRIVE_IN before the last `lookahead`: lateral limit is
+    #                                       lateral_tolerance + this x staging_tolerance (pursuit converging)
+    pursuit_heading_deg: float            # DRIVE_IN before the last `lookahead`: heading limit
+    staged_short_factor: float            # APPROACH blocked within this x staging_tolerance: align there
+    passed_factor: float                  # APPROACH within this x staging_tolerance with the staging
+    passed_bearing_deg: float             # point more than this off the heading: passed it, align
+    approach_turn_deg: float              # APPROACH turns in place while the staging point is this far off
+    pursuit_min_distance: float           # m: a pursuit point this near steers along the axis instead
 
     def __post_init__(self) -> None:
         validation.positive(self, "robot_radius", "staging_distance", "staging_tolerance", "align_tolerance_deg",
                             "lateral_tolerance", "heading_tolerance_deg", "approach_speed", "dock_speed",
                             "contact_speed", "backoff_speed", "turn_gain", "max_turn", "min_turn", "lookahead",
                             "contact_timeout_s", "phase_timeout_s", "blocked_timeout_s", "dock_margin", "hold_s",
-                            "fresh_s", "ir_min_range", "undock_distance", "undock_turn_rad",
+                            "fresh_s", "ir_min_range", "undock_distance", "undock_turn_rad", "pursuit_heading_deg",
+                            "passed_bearing_deg", "approach_turn_deg", "pursuit_min_distance",
                             error=ValueError, qualified=False)
+        validation.non_negative(self, "pursuit_lateral_factor", "staged_short_factor", "passed_factor",
+                                error=ValueError, qualified=False)
         if isinstance(self.attempts, bool) or not isinstance(self.attempts, int) or not 1 <= self.attempts <= 20:
             raise ValueError(f"dock_attempts = {self.attempts!r}: expected an integer in [1, 20]")
         if not 0.0 < self.detection_weight <= 1.0:
@@ -279,8 +290,9 @@ def docking_step(state: DockingState, detection: DockPose | None, seen: Surround
             return _enter(state, Phase.CONTACT, now, DockCommand(cfg.contact_speed, 0.0, "docking: at the dock"))
         # Tight near the face (the contacts' tolerance), looser while pursuit still converges.
         near = along < cfg.lookahead
-        lateral_limit = cfg.lateral_tolerance if near else cfg.lateral_tolerance + 2.5 * cfg.staging_tolerance
-        heading_limit = math.radians(cfg.heading_tolerance_deg if near else 35.0)
+        lateral_limit = (cfg.lateral_tolerance if near else
+                         cfg.lateral_tolerance + cfg.pursuit_lateral_factor * cfg.staging_tolerance)
+        heading_limit = math.radians(cfg.heading_tolerance_deg if near else cfg.pursuit_heading_deg)
         if abs(lateral) > lateral_limit or abs(heading) > heading_limit:
             return _fail(state, now, f"off the axis ({lateral:+.3f} m, {math.degrees(heading):+.1f} deg)", cfg)
         problem = None if seen is None else dock_clear(estimate, seen, shield, cfg)
@@ -308,16 +320,16 @@ def _approach(state: DockingState, estimate: DockPose, seen: Surroundings | None
     if distance <= cfg.staging_tolerance:
         return _enter(state, Phase.ALIGN, now, DockCommand(0.0, 0.0, "docking: at the staging pose"))
     bearing = math.atan2(sy, sx)
-    if distance <= 2.0 * cfg.staging_tolerance and abs(bearing) > math.radians(60.0):
+    if distance <= cfg.passed_factor * cfg.staging_tolerance and abs(bearing) > math.radians(cfg.passed_bearing_deg):
         return _enter(state, Phase.ALIGN, now, DockCommand(0.0, 0.0, "docking: at the staging pose (passed it)"))
-    if abs(bearing) > math.radians(20.0):
+    if abs(bearing) > math.radians(cfg.approach_turn_deg):
         return _out(state, DockCommand(0.0, _turn(bearing, cfg), "docking: turn to the staging pose"))
     linear = min(cfg.approach_speed, distance)       # slow down over the last metres
     angular = max(-cfg.max_turn, min(cfg.max_turn, cfg.turn_gain * bearing))
     if seen is not None:
         problem = ahead_blocked(seen.ranges, seen.unknown, seen.ir_centre, seen.ir_valid, shield,
                                 seen.depth_return_ahead)
-        if problem is not None and distance <= 2.5 * cfg.staging_tolerance:
+        if problem is not None and distance <= cfg.staged_short_factor * cfg.staging_tolerance:
             # A staging pose near a corner: close enough, the drive-in's pursuit takes up the offset.
             return _enter(state, Phase.ALIGN, now, DockCommand(0.0, 0.0, f"docking: staged short ({problem})"))
         if problem is not None:
@@ -328,10 +340,10 @@ def _approach(state: DockingState, estimate: DockPose, seen: Surroundings | None
 def pursuit_bearing(pose: DockPose, along: float, cfg: DockingConfig) -> float:
     """Bearing of the point on the dock's axis `lookahead` nearer the dock than the robot (pure
     pursuit onto the axis); within the last `lookahead`, the docked pose itself, and the axis's
-    direction once that is nearer than 5 cm (a bearing to a point that close is noise)."""
+    direction once that is nearer than `pursuit_min_distance` (a bearing to a point that close is noise)."""
     ahead = cfg.robot_radius + max(0.0, along - cfg.lookahead)
     tx, ty = pose.x + ahead * math.cos(pose.yaw), pose.y + ahead * math.sin(pose.yaw)
-    return math.atan2(ty, tx) if math.hypot(tx, ty) > 0.05 else wrap(pose.yaw + math.pi)
+    return math.atan2(ty, tx) if math.hypot(tx, ty) > cfg.pursuit_min_distance else wrap(pose.yaw + math.pi)
 
 
 def _blocked(state: DockingState, now: float, problem: str, cfg: DockingConfig,

@@ -1,4 +1,4 @@
-"""The controller node's ROS parameters (DESIGN §3): names, defaults, descriptions, checks.
+"""The controller node's ROS parameters (docs/ros.md): names, defaults, descriptions, checks.
 
 Free of rclpy so that `mmqn run`'s flags and the node share one table. A value is checked
 twice over: its type here (an integer is a fine double; a bool is not a number), then the
@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from controller import validation
-from controller.core.config import ControllerConfig
+from controller.core.config import DOCK_TOLERANCES, ControllerConfig
 from controller.core.controller import Controller
 from controller.errors import UserInputError
 from controller.mission.modes import Mode
@@ -71,7 +71,17 @@ def _docking(name: str, description: str, bounds: Bounds, fixed: bool = False) -
     return ParamSpec(name, default, f"{description}; {bounds.text(type(default))}", fixed=fixed, bounds=bounds)
 
 
+def _tolerance(name: str, description: str) -> ParamSpec:
+    low, high, above = DOCK_TOLERANCES[name]
+    return _docking(name, description, Bounds(low, high, above))
+
+
 _POSITIVE = Bounds(0.0, above=True)
+# The fixed docking tolerances the descriptions below refer to, as ControllerConfig has them.
+_LOOKAHEAD = f"{_DEFAULTS.dock_lookahead:g} m"
+_LATERAL = f"{_DEFAULTS.dock_lateral_tolerance * 100:g} cm"
+_HEADING = f"{_DEFAULTS.dock_heading_tolerance_deg:g} deg"
+_STAGING_TOL = f"{_DEFAULTS.dock_staging_tolerance * 100:g} cm"
 # docs/docking.md has the mission these set. Ranges: what DockingConfig and ModeConfig accept,
 # plus limits that keep a typo from sending the robot off (a 2 m staging pose is beyond the
 # detector's view of a Kobuki dock; 1 m/s is four times the exploring speed).
@@ -94,9 +104,26 @@ DOCKING_PARAMS: tuple[ParamSpec, ...] = (
     _docking("undock_distance", "metres reversed off the dock before turning away", Bounds(0.0, 2.0, above=True)),
     _docking("backoff_speed", "m/s reversing: after a bumper contact, a failed docking attempt and undocking",
              Bounds(0.0, 1.0, above=True)),
+    # The docking state machine's tolerances (bare numbers in docking.py before; ranges from
+    # controller/core/config.py's DOCK_TOLERANCES, which ControllerConfig checks too).
+    _tolerance("dock_pursuit_lateral_factor", f"DRIVE_IN while farther than the {_LOOKAHEAD} look-ahead from the "
+               f"docked pose: an attempt fails off the dock's axis by more than {_LATERAL} (the limit in the last "
+               f"{_LOOKAHEAD}) plus this times the {_STAGING_TOL} staging tolerance (the pursuit still converges)"),
+    _tolerance("dock_pursuit_heading_deg", f"DRIVE_IN while farther than the {_LOOKAHEAD} look-ahead: degrees of "
+               f"heading error off the dock's axis at which an attempt fails ({_HEADING} in the last {_LOOKAHEAD})"),
+    _tolerance("dock_staged_short_factor", f"APPROACH blocked by the shield within this times the {_STAGING_TOL} "
+               "staging tolerance of the staging pose (a staging pose near a corner): align there"),
+    _tolerance("dock_passed_factor", f"APPROACH within this times the {_STAGING_TOL} staging tolerance of the "
+               "staging pose, with it more than dock_passed_bearing_deg off the heading: passed it, align there"),
+    _tolerance("dock_passed_bearing_deg", "degrees off the heading at which a staging pose within "
+               "dock_passed_factor times the staging tolerance counts as passed"),
+    _tolerance("dock_approach_turn_deg", "APPROACH turns in place toward the staging pose while its bearing "
+               "exceeds this many degrees, and drives toward it within"),
+    _tolerance("dock_pursuit_min_distance", "metres: a drive-in pursuit point nearer than this steers along the "
+               "dock's axis instead (a bearing to a point that close is noise)"),
     # The base's geometry: the docked pose and the dock exception are built from it.
-    _docking("robot_radius", "metres from the base's centre to its bumper (Kobuki 0.175)", Bounds(0.05, 0.5, above=True),
-             fixed=True),
+    _docking("robot_radius", "metres from the base's centre to its bumper (Kobuki 0.175)",
+             Bounds(0.05, 0.5, above=True), fixed=True),
 )
 
 _MODEL_BOUND = "; must match the model's metadata, fixed once the node runs"

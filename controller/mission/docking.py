@@ -53,39 +53,52 @@ TURNING_PHASES = (Phase.APPROACH, Phase.ALIGN)
 
 @dataclass(frozen=True)
 class DockingConfig:
-    robot_radius: float = 0.175           # m, centre to bumper (Kobuki)
-    staging_distance: float = 0.5         # m, docked pose to staging pose along the dock's normal
-    staging_tolerance: float = 0.06       # m: close enough to the staging point to align
-    align_tolerance_deg: float = 3.0      # heading error at which DRIVE_IN starts
-    lateral_tolerance: float = 0.035      # m off the dock's axis during DRIVE_IN: back off and retry
-    heading_tolerance_deg: float = 12.0   # heading error during DRIVE_IN: back off and retry
-    approach_speed: float = 0.15          # m/s to the staging pose
-    dock_speed: float = 0.08              # m/s, the final approach
-    contact_speed: float = 0.02           # m/s, creeping at the face while charging is confirmed
-    backoff_speed: float = 0.1            # m/s reverse
-    turn_gain: float = 1.5                # rad/s per rad of bearing error
-    max_turn: float = 0.8                 # rad/s
-    min_turn: float = 0.15                # rad/s: below this a differential base stalls
-    lookahead: float = 0.25               # m along the axis the drive-in steers toward
-    contact_timeout_s: float = 3.0        # at the face without charging: this attempt failed
-    phase_timeout_s: float = 30.0         # any one phase longer than this: this attempt failed
-    blocked_timeout_s: float = 4.0        # something between robot and dock this long: failed
-    attempts: int = 3                     # tries before FAILED (HUMAN_ASSIST)
-    hold_s: float = 10.0                  # dead reckoning trusted this long in APPROACH/ALIGN
-    fresh_s: float = 1.0                  # DRIVE_IN starts only on a detection this recent
-    detection_weight: float = 0.5         # a new detection's weight against the carried estimate
-    dock_margin: float = 0.12             # m: readings this much nearer than the dock are obstacles
-    ir_min_range: float = 0.2             # m: an IR -Inf (too close) is the dock only this near
-    undock_distance: float = 0.3          # m reversed off the dock before turning away
-    undock_turn_rad: float = math.pi      # then turn away this far
+    """No defaults: controller.core.config.ControllerConfig holds them (its dock_* fields, same
+    meaning) and builds this with docking_config()."""
+    robot_radius: float                   # m, centre to bumper
+    staging_distance: float               # m, docked pose to staging pose along the dock's normal
+    staging_tolerance: float              # m: close enough to the staging point to align
+    align_tolerance_deg: float            # heading error at which DRIVE_IN starts
+    lateral_tolerance: float              # m off the dock's axis in the last `lookahead`: back off and retry
+    heading_tolerance_deg: float          # heading error in the last `lookahead`: back off and retry
+    approach_speed: float                 # m/s to the staging pose
+    dock_speed: float                     # m/s, the final approach
+    contact_speed: float                  # m/s, creeping at the face while charging is confirmed
+    backoff_speed: float                  # m/s reverse
+    turn_gain: float                      # rad/s per rad of bearing error
+    max_turn: float                       # rad/s
+    min_turn: float                       # rad/s: below this a differential base stalls
+    lookahead: float                      # m along the axis the drive-in steers toward
+    contact_timeout_s: float              # at the face without charging: this attempt failed
+    phase_timeout_s: float                # any one phase longer than this: this attempt failed
+    blocked_timeout_s: float              # something between robot and dock this long: failed
+    attempts: int                         # tries before FAILED (HUMAN_ASSIST)
+    hold_s: float                         # dead reckoning trusted this long in APPROACH/ALIGN
+    fresh_s: float                        # DRIVE_IN starts only on a detection this recent
+    detection_weight: float               # a new detection's weight against the carried estimate
+    dock_margin: float                    # m: readings this much nearer than the dock are obstacles
+    ir_min_range: float                   # m: an IR -Inf (too close) is the dock only this near
+    undock_distance: float                # m reversed off the dock before turning away
+    undock_turn_rad: float                # then turn away this far
+    pursuit_lateral_factor: float         # DRIVE_IN before the last `lookahead`: lateral limit is
+    #                                       lateral_tolerance + this x staging_tolerance (pursuit converging)
+    pursuit_heading_deg: float            # DRIVE_IN before the last `lookahead`: heading limit
+    staged_short_factor: float            # APPROACH blocked within this x staging_tolerance: align there
+    passed_factor: float                  # APPROACH within this x staging_tolerance with the staging
+    passed_bearing_deg: float             # point more than this off the heading: passed it, align
+    approach_turn_deg: float              # APPROACH turns in place while the staging point is this far off
+    pursuit_min_distance: float           # m: a pursuit point this near steers along the axis instead
 
     def __post_init__(self) -> None:
         validation.positive(self, "robot_radius", "staging_distance", "staging_tolerance", "align_tolerance_deg",
                             "lateral_tolerance", "heading_tolerance_deg", "approach_speed", "dock_speed",
                             "contact_speed", "backoff_speed", "turn_gain", "max_turn", "min_turn", "lookahead",
                             "contact_timeout_s", "phase_timeout_s", "blocked_timeout_s", "dock_margin", "hold_s",
-                            "fresh_s",
-                            "ir_min_range", "undock_distance", "undock_turn_rad", error=ValueError, qualified=False)
+                            "fresh_s", "ir_min_range", "undock_distance", "undock_turn_rad", "pursuit_heading_deg",
+                            "passed_bearing_deg", "approach_turn_deg", "pursuit_min_distance",
+                            error=ValueError, qualified=False)
+        validation.non_negative(self, "pursuit_lateral_factor", "staged_short_factor", "passed_factor",
+                                error=ValueError, qualified=False)
         if isinstance(self.attempts, bool) or not isinstance(self.attempts, int) or not 1 <= self.attempts <= 20:
             raise ValueError(f"dock_attempts = {self.attempts!r}: expected an integer in [1, 20]")
         if not 0.0 < self.detection_weight <= 1.0:
@@ -277,8 +290,9 @@ def docking_step(state: DockingState, detection: DockPose | None, seen: Surround
             return _enter(state, Phase.CONTACT, now, DockCommand(cfg.contact_speed, 0.0, "docking: at the dock"))
         # Tight near the face (the contacts' tolerance), looser while pursuit still converges.
         near = along < cfg.lookahead
-        lateral_limit = cfg.lateral_tolerance if near else cfg.lateral_tolerance + 2.5 * cfg.staging_tolerance
-        heading_limit = math.radians(cfg.heading_tolerance_deg if near else 35.0)
+        lateral_limit = (cfg.lateral_tolerance if near else
+                         cfg.lateral_tolerance + cfg.pursuit_lateral_factor * cfg.staging_tolerance)
+        heading_limit = math.radians(cfg.heading_tolerance_deg if near else cfg.pursuit_heading_deg)
         if abs(lateral) > lateral_limit or abs(heading) > heading_limit:
             return _fail(state, now, f"off the axis ({lateral:+.3f} m, {math.degrees(heading):+.1f} deg)", cfg)
         problem = None if seen is None else dock_clear(estimate, seen, shield, cfg)
@@ -306,16 +320,16 @@ def _approach(state: DockingState, estimate: DockPose, seen: Surroundings | None
     if distance <= cfg.staging_tolerance:
         return _enter(state, Phase.ALIGN, now, DockCommand(0.0, 0.0, "docking: at the staging pose"))
     bearing = math.atan2(sy, sx)
-    if distance <= 2.0 * cfg.staging_tolerance and abs(bearing) > math.radians(60.0):
+    if distance <= cfg.passed_factor * cfg.staging_tolerance and abs(bearing) > math.radians(cfg.passed_bearing_deg):
         return _enter(state, Phase.ALIGN, now, DockCommand(0.0, 0.0, "docking: at the staging pose (passed it)"))
-    if abs(bearing) > math.radians(20.0):
+    if abs(bearing) > math.radians(cfg.approach_turn_deg):
         return _out(state, DockCommand(0.0, _turn(bearing, cfg), "docking: turn to the staging pose"))
     linear = min(cfg.approach_speed, distance)       # slow down over the last metres
     angular = max(-cfg.max_turn, min(cfg.max_turn, cfg.turn_gain * bearing))
     if seen is not None:
         problem = ahead_blocked(seen.ranges, seen.unknown, seen.ir_centre, seen.ir_valid, shield,
                                 seen.depth_return_ahead)
-        if problem is not None and distance <= 2.5 * cfg.staging_tolerance:
+        if problem is not None and distance <= cfg.staged_short_factor * cfg.staging_tolerance:
             # A staging pose near a corner: close enough, the drive-in's pursuit takes up the offset.
             return _enter(state, Phase.ALIGN, now, DockCommand(0.0, 0.0, f"docking: staged short ({problem})"))
         if problem is not None:
@@ -326,10 +340,10 @@ def _approach(state: DockingState, estimate: DockPose, seen: Surroundings | None
 def pursuit_bearing(pose: DockPose, along: float, cfg: DockingConfig) -> float:
     """Bearing of the point on the dock's axis `lookahead` nearer the dock than the robot (pure
     pursuit onto the axis); within the last `lookahead`, the docked pose itself, and the axis's
-    direction once that is nearer than 5 cm (a bearing to a point that close is noise)."""
+    direction once that is nearer than `pursuit_min_distance` (a bearing to a point that close is noise)."""
     ahead = cfg.robot_radius + max(0.0, along - cfg.lookahead)
     tx, ty = pose.x + ahead * math.cos(pose.yaw), pose.y + ahead * math.sin(pose.yaw)
-    return math.atan2(ty, tx) if math.hypot(tx, ty) > 0.05 else wrap(pose.yaw + math.pi)
+    return math.atan2(ty, tx) if math.hypot(tx, ty) > cfg.pursuit_min_distance else wrap(pose.yaw + math.pi)
 
 
 def _blocked(state: DockingState, now: float, problem: str, cfg: DockingConfig,

@@ -49,7 +49,7 @@ clean:
 
 # Do the controller's dependencies resolve as aarch64 wheels for JetPack 6's Python (3.10) and
 # for Python 3.12 (Ubuntu 24.04)? onnxruntime's aarch64 wheels carry manylinux_2_27/2_28 tags,
-# so all three platforms are named (DESIGN §10). It downloads about 200 MB into a temporary
+# so all three platforms are named (docs/design.md §9). It downloads about 200 MB into a temporary
 # directory, so it is not part of `make test`; docs/jetson.md records what it resolved.
 JETSON_DEPS      := numpy onnx 'onnxruntime>=1.23' threadpoolctl filterpy
 JETSON_PLATFORMS := --platform manylinux_2_28_aarch64 --platform manylinux_2_27_aarch64 --platform manylinux2014_aarch64

@@ -1,4 +1,4 @@
-"""ControllerConfig is the one source of every default (issue 13, item 4): the sub-configs it
+"""ControllerConfig is the one source of every default (docs/design.md §2): the sub-configs it
 builds have none of their own, and the docking's once-bare tolerances are named fields, ROS
 parameters with ranges, and reach the state machine."""
 

@@ -131,7 +131,7 @@ if sys.argv[1] == "controller":
     _step_timings(c, np.full((480, 640), 3.0, np.float32), 300, np.random.default_rng(0))
     leaked = [m for m in ("torch", "pybullet", "gymnasium") if m in sys.modules]
 else:
-    import onnxruntime  # noqa: F401
+    import onnxruntime  # noqa: F401 - the baseline process: the same imports, no controller
     leaked = []
 # VmHWM, not ru_maxrss: Linux carries ru_maxrss over exec from the (torch-laden) parent.
 hwm = next(line for line in open("/proc/self/status") if line.startswith("VmHWM:"))

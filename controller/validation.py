@@ -11,6 +11,7 @@ from controller.errors import UserInputError
 def is_number(value: object) -> bool:
     """A finite real number (bools are not numbers here)."""
     try:
+        # Any object may come in (hence the ignore): math.isfinite's TypeError below is the check.
         return not isinstance(value, bool) and math.isfinite(value)  # type: ignore[arg-type]
     except TypeError:
         return False

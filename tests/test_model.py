@@ -188,7 +188,7 @@ def test_metadata_survives_save_and_check(tmp_path, tiny):
 def test_metadata_is_frozen_with_read_only_arrays(tiny):
     _, metadata, _ = tiny
     with pytest.raises(AttributeError):
-        metadata.memory_frames = 3  # type: ignore[misc]
+        metadata.memory_frames = 3  # type: ignore[misc]  # assigning to a frozen field is the test
     with pytest.raises(ValueError):
         metadata.probe_input[0, 0] = 1.0
 

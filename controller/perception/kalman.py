@@ -65,7 +65,7 @@ IR_SENSORS = 3  # left, centre, right (docs/design.md §1)
 
 def _check_config(owner: object) -> None:
     """Every float field finite and > 0, every int field an int >= 1, naming the bad one."""
-    for f in fields(owner):  # type: ignore[arg-type]
+    for f in fields(owner):  # type: ignore[arg-type]  # owner is one of this module's dataclass configs
         value = getattr(owner, f.name)
         name = f"{type(owner).__name__}.{f.name} = {value!r}"
         if f.type in ("int", int):

@@ -85,7 +85,7 @@ def create_session(model_bytes: bytes, config: PolicyConfig, source: str,
             session = ort.InferenceSession(model_bytes, session_options(config.threads),
                                            providers=providers)
         # onnxruntime's Fail, EPFail and kin derive from Exception alone.
-        except Exception as error:  # noqa: BLE001
+        except Exception as error:  # noqa: BLE001 - a provider that fails to start: try the next
             logger.warning("%s: could not start %s (%s); trying the next provider",
                            source, name, error)
             continue

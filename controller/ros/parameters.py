@@ -128,7 +128,8 @@ DOCKING_PARAMS: tuple[ParamSpec, ...] = (
 
 _MODEL_BOUND = "; must match the model's metadata, fixed once the node runs"
 PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("model_path", str(default_model_path()), "the ONNX Q-network (docs/design.md §6)" + _MODEL_BOUND, fixed=True),
+    ParamSpec("model_path", str(default_model_path()), "the ONNX Q-network (docs/design.md §6)" + _MODEL_BOUND,
+              fixed=True),
     ParamSpec("control_rate_hz", _DEFAULTS.control_rate_hz,
               "control loop rate in Hz; the memory stack spans memory_frames periods" + _MODEL_BOUND, fixed=True),
     ParamSpec("memory_frames", _DEFAULTS.memory_frames, "short-term memory size n (0, 3, 5, 8 or 16)" + _MODEL_BOUND,

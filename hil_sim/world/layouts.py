@@ -178,7 +178,10 @@ _PAPER_BOXES = ((17, 4, 19, 6), (5, 4, 7, 6), (16, 25, 19, 27), (4, 25, 6, 28))
 
 def layout_paper(rng: np.random.Generator, rows: int, cols: int, res: float) -> tuple[np.ndarray, list[Rect]]:
     s = 0.25 / res
-    sc = lambda rect: tuple(int(round(v * s)) for v in rect)  # noqa: E731
+
+    def sc(rect: Rect) -> tuple[int, ...]:
+        return tuple(int(round(v * s)) for v in rect)
+
     occ = _border(rows, cols)
     for r0, c0, r1, c1 in map(sc, _PAPER_WALLS):
         occ[r0:r1, c0:c1] = True

@@ -39,19 +39,8 @@ from controller.checkpoint.store import (
 )
 from controller.errors import UserInputError
 from tests.checkpoint_crash_writer import MEMORY_FRAMES, MODEL_ID, content
-from tests.test_checkpoint_store import assert_content as assert_saved_content
-from tests.test_checkpoint_store import checkpoint_dirs, new_store, save_k
-
-
-@pytest.fixture
-def directory(tmp_path: Path) -> Path:
-    return tmp_path / "checkpoints"
-
-
-@pytest.fixture
-def store(directory: Path) -> CheckpointStore:
-    return new_store(directory)
-
+from tests.checkpoint_helpers import assert_content as assert_saved_content
+from tests.checkpoint_helpers import checkpoint_dirs, new_store, save_k
 
 # -- failed saves: a clear CheckpointError, nothing already saved is lost ----------------------
 

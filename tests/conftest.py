@@ -10,6 +10,7 @@ import pytest
 
 from controller.checkpoint.store import CheckpointStore
 from tests.checkpoint_helpers import new_store
+from tests.controller_fixtures import write_model
 
 # -- checkpoints (test_checkpoint_store, test_checkpoint_damage, test_checkpoint_crash) ---------
 
@@ -24,3 +25,11 @@ def directory(tmp_path: Path) -> Path:
 def store(directory: Path) -> CheckpointStore:
     return new_store(directory)
 
+
+# -- models (test_core, test_near_field; test_model, test_model_refusals) --------------------------
+
+
+@pytest.fixture(scope="module")
+def forward_model(tmp_path_factory) -> Path:
+    """A small random Q-network biased to drive forward: shows the shield and the modes at work."""
+    return write_model(tmp_path_factory.mktemp("m") / "fwd.onnx", bias_forward=50.0)

@@ -29,11 +29,6 @@ OPEN = np.full((60, 80), 3.0, dtype=np.float32)
 CLEAR_IR = np.array([np.inf, np.inf, np.inf], dtype=np.float32)
 
 
-@pytest.fixture(scope="module")
-def forward_model(tmp_path_factory):
-    return write_model(tmp_path_factory.mktemp("m") / "fwd.onnx", bias_forward=50.0)
-
-
 def make(model, config=ControllerConfig(), seed=0):
     return Controller(config, load_policy(model, config), np.random.default_rng(seed), now=0.0)
 

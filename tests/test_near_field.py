@@ -10,7 +10,7 @@ import pytest
 from controller.actions import FORWARD, LEFT, RIGHT
 from controller.core.config import ControllerConfig, ControllerConfigError
 from controller.safety.near_field import NearField, NearFieldConfig
-from tests.test_core import CLEAR_IR, PERIOD, forward_model, make, readings  # noqa: F401 (fixture)
+from tests.test_core import PERIOD, make, readings
 
 CLEAR = np.array([np.inf, np.inf, np.inf])
 FAR = np.full(80, 3.0)

@@ -11,6 +11,7 @@ import pytest
 from controller.checkpoint.store import CheckpointStore
 from tests.checkpoint_helpers import new_store
 from tests.controller_fixtures import write_model
+from tests.model_helpers import make_model
 
 # -- checkpoints (test_checkpoint_store, test_checkpoint_damage, test_checkpoint_crash) ---------
 
@@ -33,3 +34,9 @@ def store(directory: Path) -> CheckpointStore:
 def forward_model(tmp_path_factory) -> Path:
     """A small random Q-network biased to drive forward: shows the shield and the modes at work."""
     return write_model(tmp_path_factory.mktemp("m") / "fwd.onnx", bias_forward=50.0)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """A model for 5 frames with the TINY hidden layers: (ModelProto, ModelMetadata, weights)."""
+    return make_model()

@@ -31,7 +31,7 @@ from controller.policy.onnx_policy import (
     commit_turn,
     epsilon_greedy,
 )
-from tests.test_model import (
+from tests.model_helpers import (
     PAPER,
     TRAINING_CONFIG,
     VELOCITIES,

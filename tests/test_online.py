@@ -56,7 +56,7 @@ def test_transitions_use_the_envs_reward_and_break_at_gaps(model):
     core.on_sample(sample(0.5, 1), state(0.5))
     core.on_sample(sample(0.6, 1, learning=False), state(0.6))   # paused: nothing recorded
     assert core.counters["episodes"] == 3 and core.counters["transitions"] == 2
-    assert core.replay.rewards[2] == RewardConfig().forward_reward
+    assert core.replay.rewards[2] == np.float32(RewardConfig().forward_reward)   # float32 replay, numpy 1 or 2
     ep = core.replay.episode_start[:core.replay.next_index]
     assert list(ep) == [0, 0, 2, 2, 4]
     assert core.replay.frames[3][0] == np.float32(0.4)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -78,22 +79,33 @@ def test_nearest_range_is_the_envs_unfiltered_fused_minimum():
 
 
 def test_the_control_step_never_waits_for_the_learner(model):
+    """An update that cannot finish until the test lets it: the control steps go on meanwhile,
+    and the backlog they leave gets no updates. (How long a step takes while learning is a
+    bench figure: 'control step p99 while learning', bench/learning_bench.py.)"""
     runtime, _ = start(model, ToyWorld(0), seed=0, online=SMALL, synchronous=False)
-    slow = runtime.core.learner.update
+    slow, entered, release = runtime.core.learner.update, threading.Event(), threading.Event()
 
     def update(batch):
-        time.sleep(0.05)      # 50 ms an update: far slower than any step
+        entered.set()
+        release.wait(60.0)        # held until the control thread has stepped on without it
         return slow(batch)
 
     runtime.core.learner.update = update
-    world, worst = ToyWorld(1), 0.0
-    for _ in range(120):
-        t0 = time.perf_counter()
+    world = ToyWorld(1)
+    deadline = time.monotonic() + 60
+    while not entered.is_set():    # until the worker is inside its first update
+        assert time.monotonic() < deadline, "the learner never started an update"
         command = runtime.step(world.readings(), world.now)
-        worst = max(worst, time.perf_counter() - t0)
         world.act(command.linear, command.angular)
-    runtime.close(save=False)
-    assert worst < 0.03, f"a step took {worst * 1e3:.1f} ms"
+    try:
+        for _ in range(2 * SMALL.max_backlog + 10):
+            command = runtime.step(world.readings(), world.now)
+            world.act(command.linear, command.angular)
+        held = not release.is_set()
+    finally:
+        release.set()
+        runtime.close(save=False)
+    assert held, "the update finished on its own: the test showed nothing"
     assert runtime.core.counters["skipped_updates"] > 0     # behind: the backlog got no updates
 
 

@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 # torch==2.13.0 is pinned in pyproject (train extra): a looser pin pulls a CUDA build.
 PIP    := $(PY) -m pip --disable-pip-version-check -q
 
-.PHONY: demo test bench clean venv
+.PHONY: demo test test-jetson bench clean venv
 
 $(PY):
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 10), "Python >= 3.10 is required, found " + sys.version.split()[0]'
@@ -33,12 +33,40 @@ test: $(VENV)/.stamp-$(FULL_EXTRAS)
 	@$(PY) -m pytest; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests; failing on purpose"; exit 1; fi; \
 	exit $$rc
+	@$(MAKE) --no-print-directory test-jetson
+
+# The board's Python (docs/jetson.md): JetPack 6's Python 3.10 with numpy < 2 and onnxruntime 1.23, in
+# a venv of its own holding only the controller's dependencies and the test tools. `pytest --jetson`
+# (tests/conftest.py) runs every test that needs no pybullet, gymnasium, torch or rclpy.
+PYTHON310 ?= $(or $(shell for p in python3.10 $${PYENV_ROOT:-$$HOME/.pyenv}/versions/3.10*/bin/python3.10; do \
+               "$$p" -c 'import sys; assert sys.version_info[:2] == (3, 10)' 2>/dev/null && { echo "$$p"; break; }; done),python3.10)
+JVENV := .venv-jetson
+JPY   := $(JVENV)/bin/python
+JETSON_PINS := numpy==1.26.4 onnx==1.23.2 onnxruntime==1.23.2 'threadpoolctl>=3.1' \
+               'filterpy>=1.4.5' 'pytest>=8' 'pytest-timeout>=2.3' 'hypothesis>=6.100'
+
+$(JPY):
+	@$(PYTHON310) -c 'import sys; assert sys.version_info[:2] == (3, 10)' 2>/dev/null \
+	  || { echo "make test-jetson: no Python 3.10 found; install python3.10 (and python3.10-venv) or set PYTHON310=/path/to/python3.10"; exit 1; }
+	$(PYTHON310) -m venv $(JVENV)
+
+$(JVENV)/.stamp: pyproject.toml | $(JPY)
+	@echo "installing mmqn (no extras) with $(JETSON_PINS) into $(JVENV) (log: $(JVENV)/pip.log)"
+	@{ $(JPY) -m pip --disable-pip-version-check -q install --no-deps -e . \
+	   && $(JPY) -m pip --disable-pip-version-check -q install $(JETSON_PINS); } > $(JVENV)/pip.log 2>&1 \
+	  || { grep -v "is ignored: it is neither" $(JVENV)/pip.log; echo "pip install failed"; exit 1; }
+	@$(JPY) -c 'import controller, numpy, onnxruntime; assert numpy.__version__.startswith("1.26.")' && touch $@
+
+test-jetson: $(JVENV)/.stamp
+	@$(JPY) -m pytest --jetson -p no:cacheprovider; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test-jetson: pytest collected no tests; failing on purpose"; exit 1; fi; \
+	exit $$rc
 
 bench: $(VENV)/.stamp-$(FULL_EXTRAS)
 	$(VENV)/bin/mmqn bench
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache
+	rm -rf $(VENV) $(JVENV) build *.egg-info .pytest_cache
 
 # Do the controller's dependencies resolve as aarch64 wheels for JetPack 6's Python (3.10) and
 # for Python 3.12 (Ubuntu 24.04)? onnxruntime's aarch64 wheels carry manylinux_2_27/2_28 tags,

@@ -192,6 +192,7 @@ def assert_content(loaded: LoadedCheckpoint) -> None:
             np.testing.assert_array_equal(loaded.groups[group][key], value)
 
 
+@pytest.mark.slow    # about 15 s here (60 kills): out of make test-fast
 def test_sigkill_while_writing_never_loses_the_last_saved_checkpoint(tmp_path: Path) -> None:
     directory = tmp_path / "checkpoints"
     store = CheckpointStore(directory, MODEL_ID, MEMORY_FRAMES)

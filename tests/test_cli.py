@@ -117,6 +117,7 @@ def test_map_command_writes_a_png(tmp_path):
     assert (tmp_path / "map_dead_ends_10003.png").stat().st_size > 1000
 
 
+@pytest.mark.slow    # about 40 s here: out of make test-fast
 def test_bench_quick_writes_the_json_schema(tmp_path):
     target = tmp_path / "latest.json"
     out = mmqn("bench", "--quick", "--out", str(target))

@@ -101,6 +101,7 @@ def model(tmp_path_factory):
     return write_model(tmp_path_factory.mktemp("m") / "small.onnx", CONFIG, hidden=(512, 256), seed=3)
 
 
+@pytest.mark.slow    # about 15 s here: out of make test-fast
 def test_resume_from_a_checkpoint_is_exact(model, tmp_path):
     straight, _ = start(model, ToyWorld(7), seed=1)
     actions_a = run(straight, ToyWorld(7), 2000)

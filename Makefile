@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 # torch==2.13.0 is pinned in pyproject (train extra): a looser pin pulls a CUDA build.
 PIP    := $(PY) -m pip --disable-pip-version-check -q
 
-.PHONY: demo test test-jetson bench clean venv
+.PHONY: demo test test-fast test-jetson bench clean venv
 
 $(PY):
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 10), "Python >= 3.10 is required, found " + sys.version.split()[0]'
@@ -34,6 +34,12 @@ test: $(VENV)/.stamp-$(FULL_EXTRAS)
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests; failing on purpose"; exit 1; fi; \
 	exit $$rc
 	@$(MAKE) --no-print-directory test-jetson
+
+# Everything but the ros, hil and slow markers: about a minute.
+test-fast: $(VENV)/.stamp-$(FULL_EXTRAS)
+	@$(PY) -m pytest -m "not ros and not hil and not slow"; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test-fast: pytest collected no tests; failing on purpose"; exit 1; fi; \
+	exit $$rc
 
 # The board's Python (docs/jetson.md): JetPack 6's Python 3.10 with numpy < 2 and onnxruntime 1.23, in
 # a venv of its own holding only the controller's dependencies and the test tools. `pytest --jetson`

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import signal
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,7 +46,6 @@ pytestmark = pytest.mark.ros
 NODE = "/mmqn_controller"
 OPEN_MM = np.full((120, 160), 3.0, dtype=np.float32)      # any resolution: 160 x 120 16UC1
 TIMEOUT, PERIOD = 0.5, 0.2                               # the defaults: sensor_timeout_s, 1 / control_rate_hz
-SLACK = 0.35                                             # DDS and a loaded 2-core machine
 
 
 @dataclass
@@ -127,21 +127,22 @@ def test_mode_reaches_a_late_subscriber(running):
     running.side.node.destroy_subscription(sub)
 
 
-def test_silence_stops_within_the_timeout_then_motion_resumes(running):
+def test_silence_stops_then_motion_resumes(running):
+    """Real time: what the node does, not how fast this loaded machine lets it (the exact tick
+    of the stop is test_sim_time_silence_stops_at_the_first_stale_tick's)."""
     r = running
     drive(r)
-    last_sensor = r.side.now()
-    r.sensors.publish(last_sensor)
+    r.sensors.publish(r.side.now())
     first = len(r.rec.cmds)
     diag_first = len(r.rec.diags)
+
     def battery_only():
         return r.sensors.publish(depth=False)
-    assert r.side.spin_until(lambda: any(z for _, z, _, _ in r.rec.cmds[first:]), 3.0, every=battery_only)
-    stopped_at = next(t for t, z, _, _ in r.rec.cmds[first:] if z)
-    assert stopped_at - last_sensor <= TIMEOUT + PERIOD + SLACK
+    assert r.side.spin_until(lambda: any(z for _, z, _, _ in r.rec.cmds[first:]), 5.0, every=battery_only)
     zero_from = next(i for i in range(first, len(r.rec.cmds)) if r.rec.cmds[i][1])
-    r.side.spin_until(lambda: False, 1.0, every=battery_only)            # it keeps publishing, all zero
-    assert len(r.rec.cmds) - zero_from >= 4 and not r.rec.moving_since(zero_from)
+    # It keeps publishing, all zero, rather than going quiet.
+    assert r.side.spin_until(lambda: len(r.rec.cmds) - zero_from >= 4, 10.0, every=battery_only)
+    assert not r.rec.moving_since(zero_from)
     assert r.rec.diag_since(diag_first, lambda s: rc.level_name(s) == "ERROR" and "stale" in s.message)
     drive(r, timeout=5.0)
 
@@ -231,17 +232,59 @@ def _time(ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def test_sim_time_one_cmd_per_tick_then_sigterm():
-    """The HIL's lockstep: sensors stamped t, then /clock = t; one cmd_vel per control period."""
+@contextmanager
+def lockstep_node():
+    """The node on sim time at 5 Hz, its cmd_vel recorded, sensors and /clock ready to publish."""
     domain = unique_domain_id()
     args = ["run", "--seed", "0", "--ros-args", "-p", "use_sim_time:=true", "-p", "control_rate_hz:=5"]
     with node_process(args, domain) as process, ros_side(domain) as side:
         rec, sensors = Recorder(side), Sensors(side)
         clock = side.node.create_publisher(Clock, "/clock", 5)
+
         def matched():
             return clock.get_subscription_count() > 0 and sensors.depth.get_subscription_count() > 0
         assert side.spin_until(lambda: matched() and side.node.count_publishers("cmd_vel") > 0, 30.0), \
             process.output()
+        yield process, side, rec, sensors, clock
+
+
+def tick(side: RosSide, rec: Recorder, clock, ns: int) -> int:
+    """/clock = ns, then the cmd_vels that tick gave (a /clock lost to discovery is sent again)."""
+    before = len(rec.cmds)
+    clock.publish(Clock(clock=_time(ns)))
+    if not side.spin_until(lambda: len(rec.cmds) > before, 2.0):
+        clock.publish(Clock(clock=_time(ns)))
+        side.spin_until(lambda: len(rec.cmds) > before, 2.0)
+    side.spin_for(0.05)                        # room for a second, wrong, cmd_vel
+    return len(rec.cmds) - before
+
+
+def test_sim_time_silence_stops_at_the_first_stale_tick():
+    """Sensors stop at t0; ticks every 0.2 s. At t0 + 0.4 they are 0.4 s old (fresh, moving); at
+    t0 + 0.6 they are over sensor_timeout_s (0.5 s): that tick, and every one after, is zero."""
+    with lockstep_node() as (_, side, rec, sensors, clock):
+        ns = 1_000 * 1_000_000_000
+        for _ in range(8):                     # moving on fresh sensors
+            ns += int(PERIOD * 1e9)
+            sensors.publish(ns * 1e-9)
+            tick(side, rec, clock, ns)
+        assert rec.moving_since(len(rec.cmds) - 2), "not moving on fresh sensors: the test shows nothing"
+        zeros = []
+        for _ in range(5):                     # silence: /clock goes on, no sensor
+            ns += int(PERIOD * 1e9)
+            assert tick(side, rec, clock, ns) == 1
+            zeros.append(rec.cmds[-1][1])
+        assert zeros == [False, False, True, True, True], zeros
+        for _ in range(3):                     # fresh sensors again: motion resumes by itself
+            ns += int(PERIOD * 1e9)
+            sensors.publish(ns * 1e-9)
+            tick(side, rec, clock, ns)
+        assert not rec.cmds[-1][1], "motion did not resume with fresh sensors"
+
+
+def test_sim_time_one_cmd_per_tick_then_sigterm():
+    """The HIL's lockstep: sensors stamped t, then /clock = t; one cmd_vel per control period."""
+    with lockstep_node() as (process, side, rec, sensors, clock):
         # A bumper that arrives before the first /clock (the node's time still 0) has no time to
         # be stamped with: taken, it would read 1000 s stale at the first tick and hold SAFE_STOP.
         bumper = side.node.create_publisher(Bool, "bumper", 5)
@@ -252,14 +295,8 @@ def test_sim_time_one_cmd_per_tick_then_sigterm():
         ns, per_step = 1_000 * 1_000_000_000, []      # sim time starts at 1000 s: far from the wall clock
         for _step in range(16):
             ns += int(PERIOD * 1e9)
-            before = len(rec.cmds)
             sensors.publish(ns * 1e-9)
-            clock.publish(Clock(clock=_time(ns)))
-            if not side.spin_until(lambda b=before: len(rec.cmds) > b, 2.0):
-                clock.publish(Clock(clock=_time(ns)))  # a /clock lost to discovery (best effort)
-                side.spin_until(lambda b=before: len(rec.cmds) > b, 2.0)
-            side.spin_for(0.05)                        # room for a second, wrong, cmd_vel
-            per_step.append(len(rec.cmds) - before)
+            per_step.append(tick(side, rec, clock, ns))
         assert per_step[4:] == [1] * 12, per_step
         assert rec.moving_since(len(rec.cmds) - 4), "sim-time stamps were not taken as fresh"
         process.signal(signal.SIGTERM)

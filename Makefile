@@ -56,14 +56,14 @@ PYTHON310 ?= $(or $(shell for p in python3.10 $${PYENV_ROOT:-$$HOME/.pyenv}/vers
 JVENV := .venv-jetson
 JPY   := $(JVENV)/bin/python
 JETSON_PINS := numpy==1.26.4 onnx==1.23.2 onnxruntime==1.23.2 'threadpoolctl>=3.1' \
-               'filterpy>=1.4.5' 'pytest>=8' 'pytest-timeout>=2.3' 'hypothesis>=6.100'
+               'filterpy>=1.4.5' 'pytest>=8' 'pytest-timeout>=2.3' 'hypothesis>=6.100' 'pyyaml>=6.0.3'
 
 $(JPY):
 	@$(PYTHON310) -c 'import sys; assert sys.version_info[:2] == (3, 10)' 2>/dev/null \
 	  || { echo "make test-jetson: no Python 3.10 found; install python3.10 (and python3.10-venv) or set PYTHON310=/path/to/python3.10"; exit 1; }
 	$(PYTHON310) -m venv $(JVENV)
 
-$(JVENV)/.stamp: pyproject.toml | $(JPY)
+$(JVENV)/.stamp: pyproject.toml Makefile | $(JPY)   # the pins live here: a change reinstalls
 	@echo "installing mmqn (no extras) with $(JETSON_PINS) into $(JVENV) (log: $(JVENV)/pip.log)"
 	@{ $(JPY) -m pip --disable-pip-version-check -q install --no-deps -e . \
 	   && $(JPY) -m pip --disable-pip-version-check -q install $(JETSON_PINS); } > $(JVENV)/pip.log 2>&1 \

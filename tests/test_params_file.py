@@ -12,8 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from controller.ros.node import NODE_NAME
-from controller.ros.parameters import SPECS, default_model_path
+from controller.ros.parameters import NODE_NAME, SPECS, default_model_path
 
 PARAMS_FILE = Path(__file__).resolve().parent.parent / "params" / "controller.yaml"
 # Not in the file, by design: the shipped model's path depends on where the package is installed.

@@ -55,6 +55,7 @@ from controller.policy.model_file import read_weights
 from controller.policy.onnx_policy import PolicyConfig, QPolicy
 from controller.ros import conversions as rc
 from controller.ros.parameters import (
+    NODE_NAME,
     PARAMS,
     SPECS,
     apply_runtime_config,
@@ -64,7 +65,6 @@ from controller.ros.parameters import (
     mission_mode,
 )
 
-NODE_NAME = "mmqn_controller"
 IR_TOPICS = ("ir/left", "ir/center", "ir/right")
 MODE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DIAGNOSTICS_PERIOD_S = 1.0      # at least this often; at once when the level or reason changes

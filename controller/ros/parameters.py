@@ -19,6 +19,7 @@ from controller.core.controller import Controller
 from controller.errors import UserInputError
 from controller.mission.modes import Mode
 
+NODE_NAME = "mmqn_controller"   # its parameters sit under this name in params/controller.yaml
 _DEFAULTS = ControllerConfig()
 
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import pybullet as pb
 
 from bench.report import Result, result, timings
 from hil_sim.world.env import EnvConfig, ExplorationEnv
+from hil_sim.world.pybullet_import import pb
 from hil_sim.world.sensors import camera_pose
 
 

@@ -48,10 +48,11 @@ def tiny():
 # is not listed and skips on a missing import fails the run instead of hiding the breakage.
 
 HOST_ONLY_MODULES = {
-    "test_cli": "hil_sim", "test_docking": "hil_sim", "test_env": "gymnasium", "test_faults": "hil_sim",
-    "test_hil": "rclpy, pybullet", "test_hil_docking": "rclpy, pybullet", "test_hil_options": "hil_sim",
-    "test_hil_units": "hil_sim", "test_learner": "torch", "test_maps": "hil_sim", "test_node": "rclpy",
-    "test_node_learning": "rclpy", "test_ros_conversions": "rclpy", "test_sensors": "pybullet",
+    "test_cli": "hil_sim", "test_doc_commands": "hil_sim, training", "test_docking": "hil_sim",
+    "test_env": "gymnasium", "test_faults": "hil_sim", "test_hil": "rclpy, pybullet",
+    "test_hil_docking": "rclpy, pybullet", "test_hil_options": "hil_sim", "test_hil_units": "hil_sim",
+    "test_learner": "torch", "test_maps": "hil_sim", "test_node": "rclpy", "test_node_learning": "rclpy",
+    "test_quiet_output": "pybullet, torch", "test_ros_conversions": "rclpy", "test_sensors": "pybullet",
     "test_sweep_eval": "training", "test_training": "torch", "test_world": "pybullet",
 }
 HOST_ONLY_TESTS = {

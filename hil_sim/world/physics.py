@@ -13,7 +13,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
 
 from hil_sim.world import sensors
 from hil_sim.world.battery import (
@@ -25,6 +24,7 @@ from hil_sim.world.battery import (
 )
 from hil_sim.world.config import ConfigError, WorldConfig
 from hil_sim.world.grid import Box, GridMap, is_pose_free, sample_free_pose
+from hil_sim.world.pybullet_import import pb
 
 DOCK_WIDTH = 0.3
 DOCK_DEPTH = 0.1

@@ -11,9 +11,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as pb
 
 from hil_sim.world.config import CameraConfig, DockConfig, IRConfig
+from hil_sim.world.pybullet_import import pb
 
 # Collision filter groups, set on every body: rays test only the world, never the
 # robot's own body. Bit 2 is Bullet's own StaticFilter, so the robot takes bit 4.

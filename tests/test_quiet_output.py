@@ -1,0 +1,28 @@
+"""Output a user reads as trouble when nothing is wrong (issue 14, item 8): pybullet's build-time
+banner, `loss=nan` before learning starts, "± 0.000" for one seed, a legend without the shading."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _stderr_of(code: str) -> str:
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    return done.stderr
+
+
+def test_importing_the_world_prints_no_pybullet_banner_and_stderr_still_works():
+    # The control: pybullet itself prints the banner from C, on fd 2, so only an fd-level
+    # redirect can hide it (if a pybullet release drops it, this line says so).
+    assert "build time" in _stderr_of("import pybullet")
+    err = _stderr_of("import os, sys\n"
+                     "import hil_sim.world.physics, hil_sim.world.sensors\n"
+                     "print('python stderr after', file=sys.stderr, flush=True)\n"
+                     "os.write(2, b'fd 2 after\\n')\n")
+    assert "build time" not in err
+    assert err.splitlines() == ["python stderr after", "fd 2 after"]

@@ -3,6 +3,7 @@ banner, `loss=nan` before learning starts, "± 0.000" for one seed, a legend wit
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -26,3 +27,12 @@ def test_importing_the_world_prints_no_pybullet_banner_and_stderr_still_works():
                      "os.write(2, b'fd 2 after\\n')\n")
     assert "build time" not in err
     assert err.splitlines() == ["python stderr after", "fd 2 after"]
+
+
+def test_the_progress_bar_shows_a_dash_until_a_figure_exists():
+    from training.train import progress_postfix
+
+    nan = float("nan")
+    assert progress_postfix(nan, nan, 1.0) == {"episode_reward": "–", "loss": "–", "eps": "1.00"}
+    assert progress_postfix(-12.345, 0.01234, 0.1) == {"episode_reward": "-12.3", "loss": "0.012", "eps": "0.10"}
+    assert "nan" not in str(progress_postfix(nan, math.inf, 0.5))

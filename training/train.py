@@ -183,7 +183,7 @@ class Trainer:
                     self.driven = None
                 bar.update(1)
                 if self.step % cfg.log_every == 0:
-                    bar.set_postfix(episode_reward=f"{last_reward:.1f}", loss=f"{loss:.3f}", eps=f"{epsilon:.2f}")
+                    bar.set_postfix(progress_postfix(last_reward, loss, epsilon))
                 if cfg.eval_every and self.step % cfg.eval_every == 0:
                     self._evaluate()
                 if self.step % cfg.checkpoint_every == 0:
@@ -231,6 +231,14 @@ def truncate_log(path: Path, step: int) -> int:
         os.fsync(fh.fileno())
     os.replace(tmp, path)
     return len(body) - len(kept)
+
+
+def progress_postfix(last_reward: float, loss: float, epsilon: float) -> dict[str, str]:
+    """The progress bar's figures; "–" for one that does not exist yet (no episode ended, no
+    update before learning_starts) instead of a "nan" a user reads as a diverged network."""
+    def text(value: float, digits: int) -> str:
+        return f"{value:.{digits}f}" if np.isfinite(value) else "–"
+    return {"episode_reward": text(last_reward, 1), "loss": text(loss, 3), "eps": text(epsilon, 2)}
 
 
 class StopRequest:

@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from training.config import TrainConfig
-    from training.sweep import plot_figure6, run_sweep, summarise
+    from training.sweep import final_table, plot_figure6, run_sweep, summarise
 
     base = TrainConfig(total_steps=args.steps)  # validates the step count
     for m in args.memory:
@@ -36,8 +36,6 @@ def main(args: argparse.Namespace) -> int:
         raise UserInputError(f"--out {out}: no finished or started runs to plot")
     (out / "figure6.json").write_text(json.dumps(summary, indent=1) + "\n")
     plot_figure6(summary, out / "figure6.png")
-    print(f"{'memory':>6} {'runs':>4} {'final avg reward/step':>22}  (mean of the last quarter, 95% CI)")
-    for memory, data in summary["memory"].items():
-        print(f"{memory:>6} {data['runs']:>4} {data['final_mean']:>12.3f} ± {data['final_ci95']:.3f}")
+    print("\n".join(final_table(summary)))
     print(f"wrote {out / 'figure6.png'} and {out / 'figure6.json'}")
     return 0

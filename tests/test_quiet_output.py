@@ -36,3 +36,18 @@ def test_the_progress_bar_shows_a_dash_until_a_figure_exists():
     assert progress_postfix(nan, nan, 1.0) == {"episode_reward": "–", "loss": "–", "eps": "1.00"}
     assert progress_postfix(-12.345, 0.01234, 0.1) == {"episode_reward": "-12.3", "loss": "0.012", "eps": "0.10"}
     assert "nan" not in str(progress_postfix(nan, math.inf, 0.5))
+
+
+def _summary(runs: int) -> dict:
+    return {"steps": [1.0], "seeds": list(range(runs)),
+            "memory": {"5": {"runs": runs, "mean": [0.1], "ci95": [0.0 if runs == 1 else 0.02],
+                             "final_mean": 0.1234, "final_ci95": 0.0 if runs == 1 else 0.0213}}}
+
+
+def test_a_one_seed_sweep_prints_no_spread():
+    from training.sweep import final_table, seeds_text
+
+    one = final_table(_summary(1))
+    assert "±" not in one[1] and "one seed" in one[1] and "0.123" in one[1]
+    assert final_table(_summary(3))[1].endswith("0.123 ± 0.021")
+    assert (seeds_text(1), seeds_text(3)) == ("one seed", "3 seeds")

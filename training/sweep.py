@@ -81,6 +81,20 @@ def summarise(out: Path, memories: list[int], seeds: list[int], total_steps: int
     return summary
 
 
+def seeds_text(runs: int) -> str:
+    return "one seed" if runs == 1 else f"{runs} seeds"
+
+
+def final_table(summary: dict) -> list[str]:
+    """What `mmqn sweep` prints: per memory size the runs and the final average reward per step
+    with its 95% CI over seeds; one seed has no spread, and its line says so (not "± 0.000")."""
+    lines = [f"{'memory':>6} {'runs':>4} {'final avg reward/step':>22}  (mean of the last quarter, 95% CI over seeds)"]
+    for memory, data in summary["memory"].items():
+        spread = f"± {data['final_ci95']:.3f}" if data["runs"] > 1 else "(one seed: no spread)"
+        lines.append(f"{memory:>6} {data['runs']:>4} {data['final_mean']:>12.3f} {spread}")
+    return lines
+
+
 def plot_figure6(summary: dict, path: Path) -> None:
     import matplotlib
 
@@ -95,7 +109,7 @@ def plot_figure6(summary: dict, path: Path) -> None:
             if wanted and memory not in wanted:
                 continue
             mean, half = np.asarray(data["mean"]), np.asarray(data["ci95"])
-            ax.plot(steps, mean, marker="o", markersize=3, label=f"memory {memory} ({data['runs']} seeds)")
+            ax.plot(steps, mean, marker="o", markersize=3, label=f"memory {memory} ({seeds_text(data['runs'])})")
             ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
         ax.set_xlabel("training steps")
         ax.set_ylabel("average reward per step of each episode")

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -51,3 +53,24 @@ def test_a_one_seed_sweep_prints_no_spread():
     assert "±" not in one[1] and "one seed" in one[1] and "0.123" in one[1]
     assert final_table(_summary(3))[1].endswith("0.123 ± 0.021")
     assert (seeds_text(1), seeds_text(3)) == ("one seed", "3 seeds")
+
+
+def _legend_labels(fig) -> list[str]:
+    return [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+
+
+def test_the_trajectory_legend_names_the_visited_cells():
+    from hil_sim.standin.summary import run_figure
+    from tests.worlds import box_room
+
+    grid = box_room()
+    traj = [(3.0, 2.0, 0.0), (2.0, 2.0, 0.0), (1.5, 2.2, 0.0)]
+    visited = np.zeros(grid.occupancy.shape, bool)
+    visited[8, 8:12] = True
+    for modes in (None, ["EXPLORING", "SEEKING_DOCK", "DOCKING"]):   # legend beside the map, or over the close-up
+        labels = _legend_labels(run_figure(grid, trajectory=traj, collisions=[(2.0, 2.0)], visited=visited,
+                                           title="t", modes=modes))
+        assert labels[0] == "cells visited", labels
+        assert "start" in labels and "dock" in labels and "collision (1)" in labels
+        bare = _legend_labels(run_figure(grid, trajectory=traj, collisions=[], visited=None, title="t", modes=modes))
+        assert "cells visited" not in bare

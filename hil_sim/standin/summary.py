@@ -311,23 +311,31 @@ def _draw_dock(ax, grid: GridMap, present: bool, label: str | None, arrow: bool 
 DOCK_INSET_M = 1.2   # half side of the close-up: the staging pose (0.675 m out) and the turn away fit
 
 
-def render_run_png(grid: GridMap, path: Path, *, trajectory: Sequence[tuple[float, float, float]],
-                   collisions: Sequence[tuple[float, float]], visited: np.ndarray | None, title: str,
-                   modes: Sequence[str | None] | None = None, dock_present: bool = True,
-                   dock_label: str = "dock") -> None:
-    """The map with the path (one colour per mode when `modes` is given), the start, the dock
-    (its body, facing its outward normal) and a cross where each collision began; with modes,
-    a close-up of the dock under the legend, where the docking's few decimetres show.
+def render_run_png(grid: GridMap, path: Path, **figure_args: Any) -> None:
+    """`run_figure(grid, **figure_args)` written to `path` as a PNG, atomically."""
+    fig = run_figure(grid, **figure_args)
+    _atomic_write(path, lambda f: fig.savefig(f, format="png"))
+
+
+def run_figure(grid: GridMap, *, trajectory: Sequence[tuple[float, float, float]],
+               collisions: Sequence[tuple[float, float]], visited: np.ndarray | None, title: str,
+               modes: Sequence[str | None] | None = None, dock_present: bool = True, dock_label: str = "dock"):
+    """The map with the cells visited, the path (one colour per mode when `modes` is given), the
+    start, the dock (its body, facing its outward normal) and a cross where each collision began;
+    with modes, a close-up of the dock under the legend, where the docking's few decimetres show.
 
     hil_sim.world.map_render draws the map but has no collision markers, so this draws its own
     (the same colours, matplotlib's object API with the Agg canvas: no pyplot state).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
+
+    from hil_sim.world.map_render import VISITED
 
     img = np.ones(grid.occupancy.shape + (3,))
     if visited is not None:
-        img[np.asarray(visited, dtype=bool)] = (0.70, 0.93, 0.70)
+        img[np.asarray(visited, dtype=bool)] = VISITED
     img[grid.occupancy] = 0.0
     # 3 in beside the map: the legend (one line per mode) and the dock's close-up sit there
     fig = Figure(figsize=(3.0 + 6.0 * grid.width_m / grid.height_m, 6.4), dpi=100, layout="constrained")
@@ -357,11 +365,14 @@ def render_run_png(grid: GridMap, path: Path, *, trajectory: Sequence[tuple[floa
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title, fontsize=10)
+    handles = ax.get_legend_handles_labels()[0]
+    if visited is not None:   # the shading is part of the image: a patch names it in the legend
+        handles.insert(0, Patch(facecolor=VISITED, edgecolor="0.6", label="cells visited"))
     if not close_up:
-        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=9)
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=9)
     else:
         legend_ax.axis("off")
-        legend_ax.legend(*ax.get_legend_handles_labels(), loc="upper left", borderaxespad=0.0, fontsize=9)
+        legend_ax.legend(handles=handles, loc="upper left", borderaxespad=0.0, fontsize=9)
         inset.imshow(img, origin="lower", extent=extent, interpolation="nearest")
         if len(traj):
             _draw_path(inset, traj, modes, labels=False)
@@ -372,4 +383,4 @@ def render_run_png(grid: GridMap, path: Path, *, trajectory: Sequence[tuple[floa
         inset.set_aspect("equal")
         inset.set_title(f"at the dock ({2 * DOCK_INSET_M:g} m square)", fontsize=8)
         inset.tick_params(labelsize=7)
-    _atomic_write(path, lambda f: fig.savefig(f, format="png"))
+    return fig

@@ -22,7 +22,7 @@ from hil_sim.world.grid import Box, GridMap, MapError
 _FREE = (1.0, 1.0, 1.0)
 _WALL = (0.0, 0.0, 0.0)
 _SEEN = (0.75, 0.87, 1.0)
-_VISITED = (0.70, 0.93, 0.70)
+VISITED = (0.70, 0.93, 0.70)   # also the HIL trajectory PNG's (hil_sim/standin/summary.py)
 _MOVABLE = "#8c8c8c"
 _DOCK = "#ff8c00"
 _START = "#d62728"
@@ -71,7 +71,7 @@ def render_map_png(grid: GridMap, path: str | os.PathLike, *, trajectory: np.nda
     if seen_m is not None:
         img[seen_m] = _SEEN
     if visited_m is not None:
-        img[visited_m] = _VISITED
+        img[visited_m] = VISITED
     img[grid.occupancy] = _WALL
 
     w, h = grid.width_m, grid.height_m
@@ -104,7 +104,7 @@ def render_map_png(grid: GridMap, path: str | os.PathLike, *, trajectory: np.nda
     if seen_m is not None:
         handles.append(Patch(facecolor=_SEEN, label="seen"))
     if visited_m is not None:
-        handles.append(Patch(facecolor=_VISITED, label="visited"))
+        handles.append(Patch(facecolor=VISITED, label="visited"))
     if boxes:
         handles.append(Patch(facecolor=_MOVABLE, edgecolor="#404040", label="movable box"))
     handles += [Line2D([], [], marker="s", color=_DOCK, markeredgecolor="black", linestyle="none", label="dock"),

@@ -9,7 +9,7 @@ configure; both processes end on any error or Ctrl-C.
 
 The dock is put in the start room (`mmqn hil --dock-pose`): on rooms 10000 the map's own
 dock is two rooms from the start, and the learned policy, seeking, circles the start room and
-leaves it only late: measured with the map's dock, 114 s of seeking without seeing it, then
+leaves it only late: measured with the map's dock, 115 s of seeking without seeing it, then
 the critical battery and HUMAN_ASSIST (docs/docking.md: finding the dock is the weak point).
 The demo shows the docking cycle, not a search it cannot win.
 """
@@ -31,7 +31,7 @@ CONTROLLER_START_S = 60.0     # model load and discovery, on a loaded 2-core mac
 # One docking cycle in the demo's time (docs/hil.md): the Kobuki pack (32 Wh, ~13 W exploring)
 # drained 8x loses the 0.02 margin in ~23 s of exploring and would reach battery_critical
 # (0.1) after ~2 min of seeking; charged 80x (net ~2.3 kW on the dock) it goes from
-# battery_low to battery_resume in ~30 s.
+# battery_low to battery_resume in ~37 s.
 BATTERY_MARGIN = 0.02
 DRAIN_SCALE = 8.0
 CHARGE_SCALE = 80.0

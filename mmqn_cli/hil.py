@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import re
+import sys
 from pathlib import Path
 
 from controller.errors import UserInputError
@@ -209,6 +210,10 @@ def _battery_and_dock(args: argparse.Namespace):
 
 def main(args: argparse.Namespace) -> int:
     config = build_config(args)
+    from controller.ros.dds_profile import apply_profile
+
+    # Before rclpy is imported (hil_sim.standin.node): Fast DDS reads it when rclpy makes the participant.
+    print(f"[mmqn hil] {apply_profile()}", file=sys.stderr, flush=True)
     from hil_sim.standin.node import run
 
     summary = run(config)

@@ -12,6 +12,7 @@ import logging
 import sys
 from typing import Any
 
+from controller.ros.dds_profile import apply_profile
 from controller.ros.parameters import PARAMS
 
 
@@ -41,7 +42,9 @@ def overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="[mmqn run] %(levelname)s %(message)s", stream=sys.stderr)
+    # Before rclpy is imported: Fast DDS reads the profile's variable when rclpy makes the participant.
+    logging.getLogger("mmqn.dds").info(apply_profile())
     from controller.ros.spin import run_node  # rclpy only now: `mmqn run --help` needs no ROS
 
-    logging.basicConfig(level=logging.INFO, format="[mmqn run] %(levelname)s %(message)s", stream=sys.stderr)
     return run_node(args.ros_args, overrides(args), args.seed)

@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -22,6 +25,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("pybullet")
 
+from controller.ros.dds_profile import FASTDDS_PROFILE, USER_VARIABLES
 from hil_sim.standin.baseline import reactive_baseline
 from hil_sim.standin.launch import (
     Process,
@@ -256,3 +260,41 @@ def test_sensors_at_twice_their_rate_the_loop_holds_its_rate(tmp_path):
     assert len(reached) >= 0.5 * (duration - 3.0) / PERIOD, f"/clock reached {len(reached)} periods"
     assert len(steady) >= 0.9 * len(reached), f"{len(steady)} commands for {len(reached)} periods /clock reached"
     assert not math.isnan(summary["control_period_wall_s"]["p50"])
+
+
+def test_a_hand_started_pair_on_busy_cores_never_stops_on_stale_depth(tmp_path):
+    """docs/hil.md's two commands as a user types them, in one private domain with no Fast DDS
+    variable set (so each applies the shipped profile itself), 640 x 480 depth (`mmqn hil`'s
+    default) and every core kept busy by spin loops: 60 simulated seconds without a `depth
+    stale` stop. Without the profile, such frames go over fragmented UDP and whole ones are lost."""
+    env = {k: v for k, v in ros_environment(unique_domain_id()).items() if k not in USER_VARIABLES}
+    spin = [sys.executable, "-c", "while True: pass"]
+    spinners: list[subprocess.Popen] = []
+    processes: list[Process] = []
+    try:
+        spinners = [subprocess.Popen(spin, stdin=subprocess.DEVNULL) for _ in range(os.cpu_count() or 2)]
+        processes.append(Process("run", mmqn_command("run", "--use-sim-time"), env, tmp_path / "run.log"))
+        deadline = time.monotonic() + 90
+        while "model mmqn-" not in processes[0].tail(50):
+            assert processes[0].alive() and time.monotonic() < deadline, f"mmqn run did not come up:\n" \
+                f"{processes[0].tail()}"
+            time.sleep(0.2)
+        processes.append(Process("hil", mmqn_command("hil", "--clock", "lockstep", "--duration", "60", "--summary",
+                                                     str(tmp_path / "summary.json")), env, tmp_path / "hil.log"))
+        rc = processes[1].wait(200)
+        assert rc == 0, f"mmqn hil: status {rc}\n{processes[1].tail(30)}"
+    finally:
+        for p in reversed(processes):
+            p.stop(grace_s=10.0)
+        for spinner in spinners:
+            spinner.kill()
+            spinner.wait()
+    run_log, hil_log = ((tmp_path / f"{name}.log").read_text() for name in ("run", "hil"))
+    for log in (run_log, hil_log):
+        assert f"Fast DDS profile: {FASTDDS_PROFILE}, the shipped one" in log, log[:2000]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["sim_seconds"] == pytest.approx(60.0)
+    assert summary["depth"]["size"] == [640, 480], summary["depth"]
+    stale = [t for t in summary["mode_transitions"] if t["to"] == "SAFE_STOP" and "stale" in t["reason"]]
+    assert not stale, f"stale-sensor stops: {stale}"
+    assert "stale" not in run_log, [line for line in run_log.splitlines() if "stale" in line]

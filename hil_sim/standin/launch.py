@@ -18,7 +18,8 @@ import tempfile
 from pathlib import Path
 from typing import IO
 
-FASTDDS_PROFILE = Path(__file__).with_name("fastdds_shm.xml")
+from controller.ros.dds_profile import apply_profile
+
 REPO_MODEL = Path(__file__).resolve().parents[2] / "models" / "mmqn.onnx"
 DOMAIN_RANGE = (1, 101)   # Fast DDS's ports fit domains 0-101 on Linux; 0 is everyone's default
 _COUNTER = itertools.count()
@@ -65,9 +66,7 @@ def ros_environment(domain_id: int, base: dict[str, str] | None = None) -> dict[
     else:
         env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated since Iron: it would override the range
     env.pop("ROS_STATIC_PEERS", None)
-    if FASTDDS_PROFILE.is_file() and not (env.get("FASTRTPS_DEFAULT_PROFILES_FILE")
-                                          or env.get("FASTDDS_DEFAULT_PROFILES_FILE")):
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
+    apply_profile(env)   # the shipped Fast DDS profile unless one is chosen: what `mmqn run` and `mmqn hil` apply too
     env["PYTHONUNBUFFERED"] = "1"
     return env
 

@@ -43,7 +43,7 @@ try:   # Jazzy's name; Humble only has rclpy.qos_event (deprecated, with a warni
 except ImportError:  # pragma: no cover - Humble
     from rclpy.qos_event import PublisherEventCallbacks, SubscriptionEventCallbacks
 
-from controller.checkpoint.store import CheckpointStore
+from controller.checkpoint.store import CheckpointStore, check_store_directory
 from controller.core.controller import Command, Controller, check_policy_matches
 from controller.errors import UserInputError
 from controller.learning.learning_core import OnlineConfig
@@ -142,7 +142,8 @@ class ControllerNode(Node):
         path, contract = str(self._values["model_path"]), self.config.expected_contract()
         weights = read_weights(check_model_file(path, contract)[0], path)
         directory = str(self._values["checkpoint_dir"])
-        store = None if not directory else CheckpointStore(directory, self.policy.model_id, self.config.memory_frames,
+        store = None if not directory else CheckpointStore(check_store_directory(directory), self.policy.model_id,
+                                                           self.config.memory_frames,
                                                            logger=logging.getLogger("mmqn.checkpoint"))
         return OnlineRuntime(OnlineConfig(), self.config, self.policy, weights, store=store,
                              checkpoint_period_s=float(self._values["checkpoint_period_s"]),

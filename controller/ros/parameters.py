@@ -141,7 +141,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               "learn on the robot (true: epsilon-greedy, transitions into the replay, DQN updates off the control "
               "thread, checked model swaps; docs/online_learning.md) or act greedily (false); "
               "~/pause_learning and ~/resume_learning set it too"),
-    ParamSpec("checkpoint_dir", "", "where on-robot checkpoints go (docs/checkpoints.md); empty = none. With "
+    ParamSpec("checkpoint_dir", "", "where on-robot checkpoints go (docs/checkpoints.md), made if missing; empty = "
+              "none; a file or an unwritable path is refused at start. With "
               "learning on at start-up, the newest intact checkpoint there is resumed", fixed=True),
     ParamSpec("checkpoint_period_s", 300.0, "seconds between checkpoints while learning"),
     ParamSpec("battery_low", _DEFAULTS.battery_low, "battery fraction (0-1) that starts the docking mission"),

@@ -11,6 +11,8 @@ The checks without DDS run everywhere (also `pytest --jetson`); those that start
 from __future__ import annotations
 
 import os
+import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -18,7 +20,7 @@ import pytest
 from controller.checkpoint.store import check_store_directory
 from controller.errors import UserInputError
 from controller.ros.dds_profile import FASTDDS_PROFILE, PROFILE_VARIABLE, choose_profile
-from controller.ros.parameters import NODE_NAME
+from controller.ros.parameters import NODE_NAME, unknown_parameters_line
 
 REPO = Path(__file__).resolve().parent.parent
 NODE = f"/{NODE_NAME}"
@@ -89,3 +91,41 @@ def test_a_checkpoint_dir_it_cannot_use_is_refused_at_start(tmp_path, how):
         assert "Traceback" not in out and len(errors) == 1, out
         assert f"checkpoint_dir = '{target}'" in errors[0] and why in errors[0], errors[0]
         assert a_file.read_text() == "x"
+
+
+# -- unknown parameters: one warning with the nearest name -------------------------------------
+
+
+def test_an_unknown_parameter_is_named_with_the_nearest_real_one():
+    assert unknown_parameters_line([]) is None
+    line = unknown_parameters_line(["sensor_timeout", "safety_stop"])
+    assert line is not None and "\n" not in line
+    assert "safety_stop (nearest: safety_stop_distance)" in line
+    assert "sensor_timeout (nearest: sensor_timeout_s)" in line
+
+
+def _until(process, text: str, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    while text not in process.output() and process.proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return process.output()
+
+
+@pytest.mark.ros
+def test_unknown_parameters_from_args_and_a_params_file_are_warned_once(tmp_path):
+    from tests.ros_helpers import node_process, unique_domain_id
+
+    params = tmp_path / "p.yaml"
+    params.write_text(f"{NODE_NAME}:\n  ros__parameters:\n    safety_stop: 0.4\n    dock_attempts: 4\n"
+                      "other_node:\n  ros__parameters:\n    not_ours: 1\n")
+    args = ["run", "--seed", "0", "--ros-args", "-p", "no_such_param:=1", "-p", "sensor_timeout:=0.3",
+            "--params-file", str(params)]
+    with node_process(args, unique_domain_id()) as process:
+        out = _until(process, "model mmqn-", 30.0)
+        process.signal(signal.SIGINT)
+        assert process.wait(timeout=20) == 0, process.output()
+    lines = [line for line in out.splitlines() if "unknown parameter" in line]
+    assert len(lines) == 1, out
+    assert "no_such_param (nearest: " in lines[0] and "safety_stop (nearest: safety_stop_distance)" in lines[0]
+    assert "sensor_timeout (nearest: sensor_timeout_s)" in lines[0] and "not_ours" not in lines[0]
+    assert "dock_attempts" not in lines[0] and "use_sim_time" not in lines[0]

@@ -63,6 +63,7 @@ from controller.ros.parameters import (
     coerce,
     config_from_values,
     mission_mode,
+    unknown_parameters_line,
 )
 
 IR_TOPICS = ("ir/left", "ir/center", "ir/right")
@@ -94,6 +95,7 @@ class ControllerNode(Node):
             spec.name, spec.default, ParameterDescriptor(description=spec.description, dynamic_typing=True)).value)
             for spec in PARAMS}
         self.config = config_from_values(self._values)
+        self._warn_unknown_parameters()
         self.policy = QPolicy.load(str(self._values["model_path"]), self.config.expected_contract(),
                                    policy_config or PolicyConfig(), logging.getLogger("mmqn.policy"))
         check_policy_matches(self.config, self.policy)
@@ -148,6 +150,14 @@ class ControllerNode(Node):
         return OnlineRuntime(OnlineConfig(), self.config, self.policy, weights, store=store,
                              checkpoint_period_s=float(self._values["checkpoint_period_s"]),
                              logger=logging.getLogger("mmqn.online"))
+
+    def _warn_unknown_parameters(self) -> None:
+        """A -p or --params-file value for this node that no parameter takes: one warning at start
+        naming it and the nearest real name (rclpy keeps undeclared overrides and ignores them)."""
+        given = getattr(self, "_parameter_overrides", {})   # rclpy's: every override for this node
+        line = unknown_parameters_line([name for name in given if not self.has_parameter(name)])
+        if line is not None:
+            self.get_logger().warning(line)
 
     # -- wiring, with incompatible-QoS reports --------------------------------------------
 

@@ -9,6 +9,7 @@ the parameter names). Parameters the model is built around are fixed once the no
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -215,3 +216,18 @@ def apply_runtime_config(controller: Controller, config: ControllerConfig) -> No
     controller.reconfigure(config)
     if not config.learning or mission_mode(controller) is Mode.EXPLORING:
         controller.learning = config.learning
+
+
+def nearest_parameter(name: str) -> str:
+    """The parameter name most like `name` (a typo's likely intent), among the table's and use_sim_time."""
+    names = [spec.name for spec in PARAMS] + ["use_sim_time"]
+    return difflib.get_close_matches(name, names, n=1, cutoff=0.0)[0]
+
+
+def unknown_parameters_line(unknown: list[str]) -> str | None:
+    """One warning for parameters given (-p, --params-file) that the node does not have, or None."""
+    if not unknown:
+        return None
+    named = ", ".join(f"{name} (nearest: {nearest_parameter(name)})" for name in sorted(unknown))
+    return (f"unknown parameter{'s' if len(unknown) > 1 else ''} ignored: {named}; "
+            "`mmqn run --help` and docs/ros.md list the parameters")

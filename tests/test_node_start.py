@@ -10,6 +10,7 @@ The checks without DDS run everywhere (also `pytest --jetson`); those that start
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import time
@@ -129,3 +130,73 @@ def test_unknown_parameters_from_args_and_a_params_file_are_warned_once(tmp_path
     assert "no_such_param (nearest: " in lines[0] and "safety_stop (nearest: safety_stop_distance)" in lines[0]
     assert "sensor_timeout (nearest: sensor_timeout_s)" in lines[0] and "not_ours" not in lines[0]
     assert "dock_attempts" not in lines[0] and "use_sim_time" not in lines[0]
+
+
+# -- ~/pause_learning keeps its word -----------------------------------------------------------
+
+
+def _checkpoints(directory: Path) -> list[dict]:
+    return [json.loads((d / "meta.json").read_text()) for d in sorted(directory.glob("ckpt-*"))]
+
+
+@pytest.mark.ros
+def test_pause_then_resume_within_one_tick_writes_the_promised_checkpoint(tmp_path):
+    """Sim time stands still between the two calls, so no tick comes between them: the pause's
+    answer promises a checkpoint at the next step, and the next tick writes exactly one."""
+    from rosgraph_msgs.msg import Clock
+    from std_srvs.srv import Trigger
+
+    from tests.ros_helpers import node_process, ros_side, unique_domain_id
+    from tests.test_node import PERIOD, Recorder, Sensors, tick
+
+    directory = tmp_path / "ckpt"
+    args = ["run", "--seed", "0", "--learning", "--checkpoint-dir", str(directory),
+            "--ros-args", "-p", "use_sim_time:=true"]
+    domain = unique_domain_id()
+    with node_process(args, domain) as process, ros_side(domain) as side:
+        rec, sensors = Recorder(side), Sensors(side)
+        clock = side.node.create_publisher(Clock, "/clock", 5)
+        assert side.spin_until(lambda: clock.get_subscription_count() > 0 and side.node.count_publishers("cmd_vel")
+                               and sensors.depth.get_subscription_count() > 0, 30.0), process.output()
+        ns = 1_000 * 1_000_000_000
+        for _ in range(5):                          # the core is built and learning
+            ns += int(PERIOD * 1e9)
+            sensors.publish(ns * 1e-9)
+            tick(side, rec, clock, ns)
+        assert _checkpoints(directory) == []
+        paused = side.call(Trigger, f"{NODE}/pause_learning", Trigger.Request())
+        resumed = side.call(Trigger, f"{NODE}/resume_learning", Trigger.Request())
+        assert paused.success and "a checkpoint is saved at the next step" in paused.message, paused.message
+        assert resumed.success, resumed.message
+        side.spin_for(0.5)                          # no /clock: no tick, nothing saved yet
+        assert _checkpoints(directory) == []
+        ns += int(PERIOD * 1e9)
+        sensors.publish(ns * 1e-9)
+        tick(side, rec, clock, ns)
+        assert side.spin_until(lambda: len(_checkpoints(directory)) > 0, 10.0), process.output()
+        for _ in range(3):                          # and only the one
+            ns += int(PERIOD * 1e9)
+            sensors.publish(ns * 1e-9)
+            tick(side, rec, clock, ns)
+        side.spin_for(0.5)
+        saved = _checkpoints(directory)
+        assert [m["runtime"]["reason"] for m in saved] == ["~/pause_learning"], saved
+
+        # Paused for real (over a tick), then a pause while not learning: nothing promised, nothing saved.
+        assert "checkpoint" in side.call(Trigger, f"{NODE}/pause_learning", Trigger.Request()).message
+        for _ in range(2):
+            ns += int(PERIOD * 1e9)
+            sensors.publish(ns * 1e-9)
+            tick(side, rec, clock, ns)
+        assert side.spin_until(lambda: len(_checkpoints(directory)) == 2, 10.0)
+        again = side.call(Trigger, f"{NODE}/pause_learning", Trigger.Request())
+        assert again.success and "checkpoint" not in again.message, again.message
+        for _ in range(2):
+            ns += int(PERIOD * 1e9)
+            sensors.publish(ns * 1e-9)
+            tick(side, rec, clock, ns)
+        side.spin_for(0.5)
+        assert len(_checkpoints(directory)) == 2, [m["runtime"]["reason"] for m in _checkpoints(directory)]
+        process.signal(signal.SIGINT)
+        side.spin_until(lambda: process.proc.poll() is not None, 60.0)
+        assert process.wait(timeout=1.0) == 0, process.output()

@@ -139,7 +139,8 @@ class OnlineRuntime:
             self._last_periodic = now
         if self.store is not None:
             if Event.SAVE_CHECKPOINT in command.events or (self._was_learning and not sample.learning):
-                self.request_checkpoint("learning paused")
+                if not self._saves:   # one asked for already (~/pause_learning) is taken at this step too
+                    self.request_checkpoint("learning paused")
             elif sample.learning and now - self._last_periodic >= self.checkpoint_period_s:
                 self._last_periodic = now
                 self.request_checkpoint("periodic")

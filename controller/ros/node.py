@@ -327,13 +327,19 @@ class ControllerNode(Node):
         return SetParametersResult(successful=True)
 
     def _set_learning(self, on: bool, response: Trigger.Response) -> Trigger.Response:
+        """A pause while the core learns asks for a checkpoint at once (taken at the next step), so
+        a resume before that step cannot cancel it; a pause while it does not learn saves nothing."""
         mode = mission_mode(self.controller)
         if on and mode is not Mode.EXPLORING:
             response.success = False
             response.message = f"mode {mode.value} holds learning paused; it resumes on return to EXPLORING"
             return response
+        learned = self.controller is not None and self.controller.learning
         result = self.set_parameters([Parameter("learning", value=on)])[0]
-        saving = "; a checkpoint is saved at the next step" if not on and self.runtime.store is not None else ""
+        saving = ""
+        if not on and result.successful and learned and self.runtime.store is not None:
+            self.runtime.request_checkpoint("~/pause_learning")
+            saving = "; a checkpoint is saved at the next step"
         response.success = result.successful
         response.message = result.reason or f"learning {'on' if on else 'off'}{saving}"
         return response

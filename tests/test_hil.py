@@ -116,9 +116,18 @@ def test_explores_a_heldout_map_beyond_the_reactive_baseline_without_collision(t
 
     from mcap_ros2.reader import read_ros2_messages
 
-    topics = {m.channel.topic for m in read_ros2_messages(str(tmp_path / "run.mcap"))}
+    messages = list(read_ros2_messages(str(tmp_path / "run.mcap")))
+    topics = {m.channel.topic for m in messages}
     assert {"cmd_vel", "odom", "ir/left", "ir/center", "ir/right", "battery_state", "bumper",
             "/mmqn_controller/mode", "diagnostics", "depth/image_preview"} <= topics
+
+    # The heartbeat runs on the node's clock: at least one diagnostics message per simulated second.
+    stamps = np.array(sorted(m.ros_msg.header.stamp.sec + m.ros_msg.header.stamp.nanosec * 1e-9
+                             for m in messages if m.channel.topic == "diagnostics"))
+    gaps = np.diff(stamps)
+    assert gaps.max() <= 1.0 + PERIOD + 1e-6, f"diagnostics gap {gaps.max():.2f} sim s at t = " \
+        f"{stamps[int(np.argmax(gaps))] - START:.1f} s"
+    assert stamps[0] - START < 1.0 + PERIOD and stamps[-1] - START > duration - 1.0 - PERIOD, stamps[[0, -1]]
 
     assert summary["collisions"] == 0, f"collisions at {summary['collision_points']}"
     assert summary["coverage"] > baseline.coverage, (

@@ -272,17 +272,17 @@ class ControllerNode(Node):
     def _report(self, command: Command, now: float) -> None:
         """A fault (a stale or missing sensor, non-finite Q-values, a failed step) puts the core
         in SAFE_STOP with the fault as the command's reason: ERROR. The full report is built
-        only when it is published: at once on a change, else once a DIAGNOSTICS_PERIOD_S."""
+        only when it is published: at once on a change, else once a DIAGNOSTICS_PERIOD_S of the
+        node's clock (sim time under use_sim_time; a clock that jumps back reports at once)."""
         if command.mode in ERROR_MODES:
             level = "ERROR"
         elif self._problems or command.mode in WARN_MODES:
             level = "WARN"
         else:
             level = "OK"
-        wall = time.monotonic()
-        if (level, command.reason) == self._reported and wall - self._reported_at < DIAGNOSTICS_PERIOD_S:
+        if (level, command.reason) == self._reported and 0.0 <= now - self._reported_at < DIAGNOSTICS_PERIOD_S:
             return
-        self._reported, self._reported_at = (level, command.reason), wall
+        self._reported, self._reported_at = (level, command.reason), now
         values = self.runtime.diagnostics(now)
         learner = values["learner"]
         if level == "OK" and (values["refused"] or learner["checkpoint_error"] or learner["failed"]):

@@ -43,11 +43,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.parse_args(argv)  # prints help or the "invalid choice" error and exits
         return 2
     name = argv[0]
-    module = importlib.import_module(COMMANDS[name][0])
-    sub = argparse.ArgumentParser(prog=f"mmqn {name}", description=COMMANDS[name][1])
-    module.add_arguments(sub)
-    args = sub.parse_args(argv[1:])
-    try:
+    try:   # a Ctrl-C while the command's modules import (1 s and more for `mmqn run`) is one line too
+        module = importlib.import_module(COMMANDS[name][0])
+        sub = argparse.ArgumentParser(prog=f"mmqn {name}", description=COMMANDS[name][1])
+        module.add_arguments(sub)
+        args = sub.parse_args(argv[1:])
         return int(module.main(args) or 0)
     except UserInputError as err:
         print(f"mmqn {name}: error: {err}", file=sys.stderr)

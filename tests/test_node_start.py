@@ -200,3 +200,25 @@ def test_pause_then_resume_within_one_tick_writes_the_promised_checkpoint(tmp_pa
         process.signal(signal.SIGINT)
         side.spin_until(lambda: process.proc.poll() is not None, 60.0)
         assert process.wait(timeout=1.0) == 0, process.output()
+
+
+# -- Ctrl-C during start-up --------------------------------------------------------------------
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("delay", [0.2, 0.8, 1.5])
+def test_ctrl_c_at_any_moment_of_start_up_ends_in_one_line(delay):
+    """Imports, rclpy.init, the model's load: 130 with `mmqn run: interrupted` while the command's
+    modules import, else the node's own clean stop (exit 0 with the zero twist). Never a traceback."""
+    from tests.ros_helpers import node_process, unique_domain_id
+
+    with node_process(["run", "--seed", "0"], unique_domain_id()) as process:
+        time.sleep(delay)
+        process.signal(signal.SIGINT)
+        rc = process.wait(timeout=30)
+        out = process.output()
+    assert "Traceback" not in out and "KeyboardInterrupt" not in out, out
+    if rc == 130:
+        assert out.rstrip().splitlines()[-1] == "mmqn run: interrupted", out
+    else:
+        assert rc == 0 and "SIGINT: stopped with a zero twist" in out, f"status {rc}\n{out}"

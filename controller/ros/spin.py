@@ -17,16 +17,22 @@ from controller.ros.node import ControllerNode
 
 def run_node(ros_args: list[str], overrides: dict[str, Any], seed: int | None) -> int:
     """`overrides`: parameter name -> value, from flags that win over --ros-args' -p."""
+    # Ours, not rclpy's: its handlers shut the context down at once, before the zero twist can go
+    # out. Plain signal.signal works on Humble and Jazzy alike; spin_once's timeout lets the
+    # flag be seen within 0.1 s. Installed before rclpy.init too, so a signal while rclpy starts
+    # or the model loads ends the run the same way (before these, mmqn_cli.main's KeyboardInterrupt).
+    stopping: list[int] = []
+
+    def install() -> None:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda number, _frame: stopping.append(number))
+
+    install()
     try:
         rclpy.init(args=["mmqn", "--ros-args", *ros_args] if ros_args else ["mmqn"])
     except Exception as error:  # noqa: BLE001 - rcl's argument errors are RCLError, not ValueError
         raise UserInputError(f"--ros-args {' '.join(ros_args)}: rclpy refused them ({error})") from None
-    # Ours, not rclpy's: its handlers shut the context down at once, before the zero twist can go
-    # out. Plain signal.signal works on Humble and Jazzy alike; spin_once's timeout lets the
-    # flag be seen within 0.1 s.
-    stopping: list[int] = []
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda number, _frame: stopping.append(number))
+    install()   # rclpy.init put its own in place
     node = None
     try:
         parameters = [Parameter(name, value=value) for name, value in overrides.items()]

@@ -43,7 +43,7 @@ try:   # Jazzy's name; Humble only has rclpy.qos_event (deprecated, with a warni
 except ImportError:  # pragma: no cover - Humble
     from rclpy.qos_event import PublisherEventCallbacks, SubscriptionEventCallbacks
 
-from controller.checkpoint.store import CheckpointStore
+from controller.checkpoint.store import CheckpointStore, check_store_directory
 from controller.core.controller import Command, Controller, check_policy_matches
 from controller.errors import UserInputError
 from controller.learning.learning_core import OnlineConfig
@@ -63,6 +63,7 @@ from controller.ros.parameters import (
     coerce,
     config_from_values,
     mission_mode,
+    unknown_parameters_line,
 )
 
 IR_TOPICS = ("ir/left", "ir/center", "ir/right")
@@ -94,6 +95,7 @@ class ControllerNode(Node):
             spec.name, spec.default, ParameterDescriptor(description=spec.description, dynamic_typing=True)).value)
             for spec in PARAMS}
         self.config = config_from_values(self._values)
+        self._warn_unknown_parameters()
         self.policy = QPolicy.load(str(self._values["model_path"]), self.config.expected_contract(),
                                    policy_config or PolicyConfig(), logging.getLogger("mmqn.policy"))
         check_policy_matches(self.config, self.policy)
@@ -142,11 +144,20 @@ class ControllerNode(Node):
         path, contract = str(self._values["model_path"]), self.config.expected_contract()
         weights = read_weights(check_model_file(path, contract)[0], path)
         directory = str(self._values["checkpoint_dir"])
-        store = None if not directory else CheckpointStore(directory, self.policy.model_id, self.config.memory_frames,
+        store = None if not directory else CheckpointStore(check_store_directory(directory), self.policy.model_id,
+                                                           self.config.memory_frames,
                                                            logger=logging.getLogger("mmqn.checkpoint"))
         return OnlineRuntime(OnlineConfig(), self.config, self.policy, weights, store=store,
                              checkpoint_period_s=float(self._values["checkpoint_period_s"]),
                              logger=logging.getLogger("mmqn.online"))
+
+    def _warn_unknown_parameters(self) -> None:
+        """A -p or --params-file value for this node that no parameter takes: one warning at start
+        naming it and the nearest real name (rclpy keeps undeclared overrides and ignores them)."""
+        given = getattr(self, "_parameter_overrides", {})   # rclpy's: every override for this node
+        line = unknown_parameters_line([name for name in given if not self.has_parameter(name)])
+        if line is not None:
+            self.get_logger().warning(line)
 
     # -- wiring, with incompatible-QoS reports --------------------------------------------
 
@@ -261,17 +272,17 @@ class ControllerNode(Node):
     def _report(self, command: Command, now: float) -> None:
         """A fault (a stale or missing sensor, non-finite Q-values, a failed step) puts the core
         in SAFE_STOP with the fault as the command's reason: ERROR. The full report is built
-        only when it is published: at once on a change, else once a DIAGNOSTICS_PERIOD_S."""
+        only when it is published: at once on a change, else once a DIAGNOSTICS_PERIOD_S of the
+        node's clock (sim time under use_sim_time; a clock that jumps back reports at once)."""
         if command.mode in ERROR_MODES:
             level = "ERROR"
         elif self._problems or command.mode in WARN_MODES:
             level = "WARN"
         else:
             level = "OK"
-        wall = time.monotonic()
-        if (level, command.reason) == self._reported and wall - self._reported_at < DIAGNOSTICS_PERIOD_S:
+        if (level, command.reason) == self._reported and 0.0 <= now - self._reported_at < DIAGNOSTICS_PERIOD_S:
             return
-        self._reported, self._reported_at = (level, command.reason), wall
+        self._reported, self._reported_at = (level, command.reason), now
         values = self.runtime.diagnostics(now)
         learner = values["learner"]
         if level == "OK" and (values["refused"] or learner["checkpoint_error"] or learner["failed"]):
@@ -316,13 +327,19 @@ class ControllerNode(Node):
         return SetParametersResult(successful=True)
 
     def _set_learning(self, on: bool, response: Trigger.Response) -> Trigger.Response:
+        """A pause while the core learns asks for a checkpoint at once (taken at the next step), so
+        a resume before that step cannot cancel it; a pause while it does not learn saves nothing."""
         mode = mission_mode(self.controller)
         if on and mode is not Mode.EXPLORING:
             response.success = False
             response.message = f"mode {mode.value} holds learning paused; it resumes on return to EXPLORING"
             return response
+        learned = self.controller is not None and self.controller.learning
         result = self.set_parameters([Parameter("learning", value=on)])[0]
-        saving = "; a checkpoint is saved at the next step" if not on and self.runtime.store is not None else ""
+        saving = ""
+        if not on and result.successful and learned and self.runtime.store is not None:
+            self.runtime.request_checkpoint("~/pause_learning")
+            saving = "; a checkpoint is saved at the next step"
         response.success = result.successful
         response.message = result.reason or f"learning {'on' if on else 'off'}{saving}"
         return response

@@ -9,6 +9,7 @@ the parameter names). Parameters the model is built around are fixed once the no
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -141,7 +142,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               "learn on the robot (true: epsilon-greedy, transitions into the replay, DQN updates off the control "
               "thread, checked model swaps; docs/online_learning.md) or act greedily (false); "
               "~/pause_learning and ~/resume_learning set it too"),
-    ParamSpec("checkpoint_dir", "", "where on-robot checkpoints go (docs/checkpoints.md); empty = none. With "
+    ParamSpec("checkpoint_dir", "", "where on-robot checkpoints go (docs/checkpoints.md), made if missing; empty = "
+              "none; a file or an unwritable path is refused at start. With "
               "learning on at start-up, the newest intact checkpoint there is resumed", fixed=True),
     ParamSpec("checkpoint_period_s", 300.0, "seconds between checkpoints while learning"),
     ParamSpec("battery_low", _DEFAULTS.battery_low, "battery fraction (0-1) that starts the docking mission"),
@@ -214,3 +216,18 @@ def apply_runtime_config(controller: Controller, config: ControllerConfig) -> No
     controller.reconfigure(config)
     if not config.learning or mission_mode(controller) is Mode.EXPLORING:
         controller.learning = config.learning
+
+
+def nearest_parameter(name: str) -> str:
+    """The parameter name most like `name` (a typo's likely intent), among the table's and use_sim_time."""
+    names = [spec.name for spec in PARAMS] + ["use_sim_time"]
+    return difflib.get_close_matches(name, names, n=1, cutoff=0.0)[0]
+
+
+def unknown_parameters_line(unknown: list[str]) -> str | None:
+    """One warning for parameters given (-p, --params-file) that the node does not have, or None."""
+    if not unknown:
+        return None
+    named = ", ".join(f"{name} (nearest: {nearest_parameter(name)})" for name in sorted(unknown))
+    return (f"unknown parameter{'s' if len(unknown) > 1 else ''} ignored: {named}; "
+            "`mmqn run --help` and docs/ros.md list the parameters")

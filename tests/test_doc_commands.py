@@ -43,9 +43,7 @@ ROS_BUILTIN_PARAMETERS = {"use_sim_time"}
 ROS2_SOURCE = re.compile(r"/opt/ros/|ros2cli|ros-\w+-ros-base|`ros2` (?:command|CLI) comes from")
 # Docs that quote ros2 without saying where it comes from yet, each with the reason. A doc that
 # no longer needs its entry fails the test, so the list cannot outlive its reasons.
-ROS2_ALLOWANCE = {
-    "docs/ros.md": "issue 14: the ros helper rewrites its `ros2 param describe` lines and says where ros2 comes from",
-}
+ROS2_ALLOWANCE: dict[str, str] = {}
 
 
 @dataclass(frozen=True)
@@ -110,6 +108,7 @@ def _fenced(lines: list[str]) -> tuple[list[tuple[int, str]], set[int]]:
 
 INLINE = re.compile(r"(?<!`)`([^`]+)`(?!`)")
 COMMAND_START = re.compile(r"(?:\.venv/bin/)?mmqn\s|make\s|ros2\s")
+MESSAGE = re.compile(r"(?:\.venv/bin/)?mmqn [\w-]+:")    # what a command prints (`mmqn run: interrupted`)
 
 
 def doc_commands(path: Path) -> list[DocCommand]:
@@ -121,7 +120,7 @@ def doc_commands(path: Path) -> list[DocCommand]:
     prose = "\n".join("" if n in fenced else line for n, line in enumerate(lines, 1))
     for match in INLINE.finditer(prose):
         text = " ".join(match.group(1).split())
-        if COMMAND_START.match(text + " "):
+        if COMMAND_START.match(text + " ") and not MESSAGE.match(text):
             number = prose.count("\n", 0, match.start()) + 1
             found += [DocCommand(doc, number, text, tuple(argv)) for argv in split_commands(text)]
     return found

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.errors import UserInputError
+from controller.validation import check_output_file
 
 SEPARATOR = "=" * 80
 PRIMITIVES = frozenset({
@@ -96,16 +97,9 @@ def type_name(message: Any) -> str:
 
 
 def check_writable(path: Path, option: str) -> Path:
-    """Fail before the run starts if `path` cannot be written, naming the option."""
-    path = Path(path)
-    parent = path.resolve().parent
-    if path.is_dir():
-        raise UserInputError(f"{option} {path}: expected a file path, found a directory")
-    if not parent.is_dir():
-        raise UserInputError(f"{option} {path}: directory {parent} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise UserInputError(f"{option} {path}: directory {parent} is not writable")
-    return path
+    """Fail before the run starts if `path` cannot be written, naming the option (a run's
+    outputs are replaced: the check the CLI's commands share, with overwriting allowed)."""
+    return check_output_file(path, option, force=True)
 
 
 class Recorder:

@@ -55,14 +55,16 @@ def onnx_candidate(path: Path, commit_turns: bool = True) -> Candidate:
 
 
 def _contract_for(path: Path):
-    """The contract of the model's own memory size: eval compares models of any size."""
-    import onnx
+    """The contract of the model's own memory size: eval compares models of any size. The
+    file is read with the controller's own checks (a damaged file is one ModelError)."""
+    from controller.errors import UserInputError
+    from controller.policy.contract import ModelError, declared_metadata
 
-    from controller.policy.contract import PROP_PREFIX
-
-    props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
-    memory = int(props.get(PROP_PREFIX + "memory_frames", "5"))
-    return ControllerConfig(memory_frames=memory).expected_contract()
+    memory = declared_metadata(path).memory_frames
+    try:
+        return ControllerConfig(memory_frames=memory).expected_contract()
+    except UserInputError as error:
+        raise ModelError(f"{path}: metadata memory_frames {memory}: no controller config takes it ({error})") from None
 
 
 def evaluate(candidates: list[Candidate], episodes: int, steps: int, families: tuple[str, ...] = ALL_FAMILIES,

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-
-import torch
+from typing import TYPE_CHECKING
 
 from controller.actions import FORWARD
 from controller.policy.onnx_policy import commit_turn
@@ -18,6 +17,9 @@ from controller.safety.shield import shield_perceived
 from hil_sim.world.env import EnvConfig, ExplorationEnv
 from hil_sim.world.maps import HELDOUT_SEEDS
 from training.pipeline import ObservationPipeline
+
+if TYPE_CHECKING:   # torch only for training's greedy evaluation: `mmqn eval` runs ONNX models without it
+    import torch
 
 Policy = Callable[[ObservationPipeline], int]
 STUCK_TURNS = 25  # turning in place for more than 5 s (25 periods) counts as stuck
@@ -71,6 +73,8 @@ def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Poli
 
 
 def q_policy(q: torch.nn.Module) -> Policy:
+    import torch
+
     def act(pipeline: ObservationPipeline) -> int:
         with torch.no_grad():
             return int(torch.argmax(q(torch.from_numpy(pipeline.state[None, :]))[0]))

@@ -7,12 +7,14 @@ difference in the evaluation table is the implementation, not the problem.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 from controller.core.config import ControllerConfig
+from controller.validation import write_atomic
 from hil_sim.world.env import ExplorationEnv
 from training.config import TrainConfig
 from training.eval_policies import Candidate
@@ -64,7 +66,9 @@ def train_sb3_dqn(config: TrainConfig, out: Path, progress: bool = False):
     )
     model.learn(total_timesteps=config.total_steps, progress_bar=progress)
     out.parent.mkdir(parents=True, exist_ok=True)
-    model.save(out)
+    buffer = io.BytesIO()   # saved whole, then renamed into place: never half a model file
+    model.save(buffer)
+    write_atomic(out, buffer.getvalue())
     env.close()
     return model
 
@@ -72,7 +76,13 @@ def train_sb3_dqn(config: TrainConfig, out: Path, progress: bool = False):
 def sb3_candidate(path: Path, memory_frames: int, commit_turns: bool = True) -> Candidate:
     from stable_baselines3 import DQN
 
-    model = DQN.load(path, device="cpu")
+    from controller.errors import UserInputError
+
+    try:
+        model = DQN.load(path, device="cpu")
+    except Exception as error:   # SB3's loader fails in many ways on a damaged zip: name the file
+        raise UserInputError(f"--sb3 {path}: expected a Stable-Baselines3 DQN model (from mmqn sb3), could not "
+                             f"load it ({type(error).__name__}: {' '.join(str(error).split())[:120]})") from None
 
     def make() -> Policy:
         return lambda pipeline: int(model.predict(pipeline.state, deterministic=True)[0])

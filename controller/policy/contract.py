@@ -277,8 +277,9 @@ def check_model(model: onnx.ModelProto, expected: ExpectedContract,
     return metadata
 
 
-def check_model_file(path: str | os.PathLike[str],
-                     expected: ExpectedContract) -> tuple[onnx.ModelProto, ModelMetadata]:
+def read_model_file(path: str | os.PathLike[str]) -> onnx.ModelProto:
+    """The checks before parsing (a file, its size) and the parse: an ONNX model, or a
+    ModelError naming the file (random bytes, a truncated file)."""
     source, target = str(path), Path(path)
     if not target.exists():
         raise _refuse(source, "model file", "an existing file", "nothing at that path")
@@ -292,4 +293,20 @@ def check_model_file(path: str | os.PathLike[str],
         model.Clear()
     if not (model.HasField("graph") and model.ir_version > 0 and model.opset_import):
         raise _refuse(source, "file format", "an ONNX model", "not an ONNX model")
-    return model, check_model(model, expected, source)
+    return model
+
+
+def check_model_file(path: str | os.PathLike[str],
+                     expected: ExpectedContract) -> tuple[onnx.ModelProto, ModelMetadata]:
+    model = read_model_file(path)
+    return model, check_model(model, expected, str(path))
+
+
+def declared_metadata(path: str | os.PathLike[str]) -> ModelMetadata:
+    """A model file's own metadata, decoded and checked in itself but not against a contract:
+    for a tool comparing models of any memory size, which reads the size here first."""
+    model = read_model_file(path)
+    props = {p.key: p.value for p in model.metadata_props}
+    if not any(key.startswith(PROP_PREFIX) for key in props):
+        raise _refuse(str(path), "metadata", f"{PROP_PREFIX}* metadata_props", "none")
+    return ModelMetadata.from_props(props, str(path))

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from controller.errors import UserInputError
+from controller.validation import check_output_dir
 
 DEFAULT_OUT = Path("demo_output")
 CONTROLLER_START_S = 60.0     # model load and discovery, on a loaded 2-core machine
@@ -43,23 +44,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=240.0,
                         help="simulated seconds (default 240: one docking cycle and exploring after it)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output directory (default demo_output/)")
-
-
-def check_output_dir(path: Path) -> Path:
-    """Create the directory or say why not, before any work starts."""
-    if path.exists() and not path.is_dir():
-        raise UserInputError(f"--out {path}: expected a directory, found a file")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise UserInputError(f"--out {path}: cannot create the directory ({err.strerror})") from None
-    probe = path / ".write-test"
-    try:
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as err:
-        raise UserInputError(f"--out {path}: directory is not writable ({err.strerror})") from None
-    return path
 
 
 def _interrupt(signum: int, _frame: Any) -> None:
@@ -150,7 +134,7 @@ def main(args: argparse.Namespace) -> int:
     check_map_options(args.family, args.map_seed)
     if not args.duration > 0 or args.duration > 3600:
         raise UserInputError(f"--duration {args.duration:g}: expected simulated seconds in (0, 3600]")
-    out = check_output_dir(args.out)
+    out = check_output_dir(args.out, "--out")   # results of the last demo: replaced each time
     paths = {"trajectory PNG": out / "trajectory.png", "summary JSON": out / "summary.json",
              "MCAP recording": out / "run.mcap"}
     from controller.core.config import ControllerConfig

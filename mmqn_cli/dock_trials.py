@@ -7,6 +7,8 @@ import json
 from pathlib import Path
 
 from controller.errors import UserInputError
+from controller.validation import check_output_dir, check_output_file
+from mmqn_cli.inputs import check_model
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,6 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=None, help="ONNX model (default models/mmqn.onnx)")
     parser.add_argument("--out", type=Path, default=None, help="write the study's JSON here")
     parser.add_argument("--keep", type=Path, default=None, help="keep each attempt's logs and summary under here")
+    parser.add_argument("--force", action="store_true", help="overwrite the --out file if it exists")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -33,11 +36,10 @@ def main(args: argparse.Namespace) -> int:
     from hil_sim.standin.launch import REPO_MODEL
 
     model = args.model or REPO_MODEL
-    if not model.is_file():
-        raise UserInputError(f"--model {model}: expected an ONNX model file, found none")
-    from hil_sim.standin.record import check_writable
-
-    out = None if args.out is None else check_writable(args.out, "--out")
+    check_model(model, "--model")   # the controller's own check, before any process starts
+    out = None if args.out is None else check_output_file(args.out, "--out", args.force)
+    if args.keep is not None:
+        check_output_dir(args.keep, "--keep")
     from hil_sim.standin.dock_trials import TrialConfig, run_trials
 
     cfg = TrialConfig(attempts=args.attempts, family=args.family, map_seed=args.map_seed,

@@ -28,6 +28,32 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+# The optional extras (pyproject.toml's [project.optional-dependencies]) by the top-level module
+# each one installs: a command whose imports reach a missing one says which extra it needs and
+# how to install it, in one line, instead of a ModuleNotFoundError traceback (`make demo` installs
+# only sim and ros; `make venv` installs every extra). tests/test_cli_bad_input.py checks this
+# table against pyproject.toml.
+EXTRA_OF_MODULE: dict[str, str] = {
+    "torch": "train", "stable_baselines3": "train", "tensorboard": "train", "tqdm": "train",
+    "pybullet": "sim", "scipy": "sim", "gymnasium": "sim", "matplotlib": "sim", "mcap": "sim", "mcap_ros2": "sim",
+    "rclpy": "ros", "sensor_msgs": "ros", "geometry_msgs": "ros", "std_msgs": "ros", "nav_msgs": "ros",
+    "diagnostic_msgs": "ros", "std_srvs": "ros",
+}
+# Commands that need the train extra (torch or Stable-Baselines3): the README's table says so.
+NEEDS_TRAIN = ("train", "sb3", "sweep", "export", "bench")
+
+
+def missing_extra(error: ModuleNotFoundError) -> str | None:
+    """The one-line answer for a missing optional dependency, or None if `error` is not one."""
+    module = (error.name or "").split(".")[0]
+    extra = EXTRA_OF_MODULE.get(module)
+    if extra is None:
+        return None
+    where = "; on a Jetson rclpy comes from ROS 2's apt repository, docs/jetson.md" if extra == "ros" else ""
+    return (f"needs the {extra} extra ({module} is not installed): run `make venv`, which installs every extra "
+            f"(or pip install -e '.[{extra}]'{where})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mmqn", description="MMQN: memory-based multilayer Q-network robot explorer.")
     sub = parser.add_subparsers(dest="command", metavar="<command>", required=True)
@@ -43,12 +69,18 @@ def main(argv: list[str] | None = None) -> int:
         parser.parse_args(argv)  # prints help or the "invalid choice" error and exits
         return 2
     name = argv[0]
-    module = importlib.import_module(COMMANDS[name][0])
-    sub = argparse.ArgumentParser(prog=f"mmqn {name}", description=COMMANDS[name][1])
-    module.add_arguments(sub)
-    args = sub.parse_args(argv[1:])
-    try:
+    try:   # the command's imports (at load, in add_arguments and in main) may reach a missing extra
+        module = importlib.import_module(COMMANDS[name][0])
+        sub = argparse.ArgumentParser(prog=f"mmqn {name}", description=COMMANDS[name][1])
+        module.add_arguments(sub)
+        args = sub.parse_args(argv[1:])
         return int(module.main(args) or 0)
+    except ModuleNotFoundError as err:
+        message = missing_extra(err)
+        if message is None:
+            raise
+        print(f"mmqn {name}: error: {message}", file=sys.stderr)
+        return 2
     except UserInputError as err:
         print(f"mmqn {name}: error: {err}", file=sys.stderr)
         return 2

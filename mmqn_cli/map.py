@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from mmqn_cli.demo import check_output_dir
+from controller.validation import check_output_dir
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -15,7 +15,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    out = check_output_dir(args.out)
+    out = check_output_dir(args.out, "--out")   # the PNG of a family and seed is the same each time: replaced
     from hil_sim.world.map_render import render_map_png
     from hil_sim.world.maps import generate_map, split_of
 

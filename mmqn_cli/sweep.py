@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from controller.errors import UserInputError
-from mmqn_cli.demo import check_output_dir
+from controller.validation import check_output_dir, write_atomic
+from mmqn_cli.inputs import read_run, require, train_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -19,22 +21,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
 
 
+def check_runs(base, memories: list[int], seeds: list[int], out: Path) -> None:
+    """Every run the sweep would resume, read in full and compared with the sweep's config,
+    before any training starts (a damaged checkpoint or another config is one line)."""
+    from training.sweep import run_dir
+
+    for memory in memories:
+        for seed in seeds:
+            run = run_dir(out, memory, seed)
+            if not (run / "checkpoint").exists():
+                continue
+            saved, _ = read_run(run, "--out")
+            wanted = replace(base, memory_frames=memory, seed=seed)
+            if replace(saved, total_steps=wanted.total_steps) != wanted:
+                raise UserInputError(f"--out {out}: {run} was trained with another config than this sweep's "
+                                     f"(hash {saved.hash[:12]}, this sweep {wanted.hash[:12]}); pick another --out")
+
+
 def main(args: argparse.Namespace) -> int:
-    from training.config import TrainConfig
+    if not args.plot_only:   # plotting the runs already there needs no torch
+        require("torch")     # the train extra: missing, it is the first thing said
     from training.sweep import plot_figure6, run_sweep, summarise
 
-    base = TrainConfig(total_steps=args.steps)  # validates the step count
+    base = train_config(total_steps=args.steps)  # validates the step count
     for m in args.memory:
-        TrainConfig(memory_frames=m)            # and every memory size, before any work
+        train_config(memory_frames=m)            # and every memory size, before any work
     if len(set(args.seeds)) != len(args.seeds) or any(s < 0 for s in args.seeds):
         raise UserInputError(f"--seeds {args.seeds}: expected distinct seeds >= 0")
-    out = check_output_dir(args.out)
+    out = check_output_dir(args.out, "--out")
     if not args.plot_only:
+        check_runs(base, args.memory, args.seeds, out)
         run_sweep(base, args.memory, args.seeds, out, progress=not args.no_progress)
     summary = summarise(out, args.memory, args.seeds, args.steps)
     if not summary["memory"]:
         raise UserInputError(f"--out {out}: no finished or started runs to plot")
-    (out / "figure6.json").write_text(json.dumps(summary, indent=1) + "\n")
+    write_atomic(out / "figure6.json", json.dumps(summary, indent=1) + "\n")   # results: replaced each time
     plot_figure6(summary, out / "figure6.png")
     print(f"{'memory':>6} {'runs':>4} {'final avg reward/step':>22}  (mean of the last quarter, 95% CI)")
     for memory, data in summary["memory"].items():

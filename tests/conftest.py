@@ -48,7 +48,8 @@ def tiny():
 # is not listed and skips on a missing import fails the run instead of hiding the breakage.
 
 HOST_ONLY_MODULES = {
-    "test_cli": "hil_sim", "test_docking": "hil_sim", "test_env": "gymnasium", "test_faults": "hil_sim",
+    "test_cli": "hil_sim", "test_cli_bad_input": "hil_sim, torch", "test_docking": "hil_sim",
+    "test_env": "gymnasium", "test_faults": "hil_sim",
     "test_hil": "rclpy, pybullet", "test_hil_docking": "rclpy, pybullet", "test_hil_options": "hil_sim",
     "test_hil_units": "hil_sim", "test_learner": "torch", "test_maps": "hil_sim", "test_node": "rclpy",
     "test_node_learning": "rclpy", "test_ros_conversions": "rclpy", "test_sensors": "pybullet",

@@ -128,7 +128,7 @@ def test_bad_arguments_exit_2_with_one_line(argv, message, capsys):
     (["--duration", "1"], "--duration 1: expected simulated seconds in [5, 3600]"),
     (["--map-seed", "-1"], "--map-seed -1: expected an integer in [0,"),
     (["--first-seed", "-2"], "--first-seed -2: expected an integer >= 0"),
-    (["--model", "/nonexistent/m.onnx"], "--model /nonexistent/m.onnx: expected an ONNX model file, found none"),
+    (["--model", "/nonexistent/m.onnx"], "--model /nonexistent/m.onnx: model file: expected an existing file"),
     (["--out", "/nonexistent/dir/t.json"], "--out /nonexistent/dir/t.json: directory"),
 ])
 def test_dock_trials_bad_arguments_exit_2_with_one_line(argv, message, capsys):

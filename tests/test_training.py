@@ -102,7 +102,7 @@ def test_export_parity_and_the_controller_accepts_it(tiny_run, tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_saves_a_checkpoint_and_says_how_to_resume(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "mmqn_cli.main", "train", "--total-steps", "100000", "--learning-starts", "64",
+    cmd = [sys.executable, "-m", "mmqn_cli.main", "train", "--steps", "100000", "--learning-starts", "64",
            "--hidden", "16", "--eval-every", "0", "--no-progress", "--out", str(out)]
     # A new session, and SIGINT to its whole process group, as a terminal's Ctrl-C does:
     # the env worker gets it too.

@@ -13,6 +13,7 @@ from its metadata).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -31,6 +32,7 @@ from controller.perception.readings import BatteryReading, DepthReading, RangeRe
 from controller.policy.contract import check_model_file
 from controller.policy.model_file import read_weights
 from controller.policy.onnx_policy import QPolicy
+from controller.validation import write_atomic
 from hil_sim.world.config import MovingObstacles, WorldConfig
 from hil_sim.world.env import EnvConfig, ExplorationEnv, decode_ir
 from hil_sim.world.grid import MapConfig
@@ -151,21 +153,22 @@ def summarise(runs: list[dict[str, Any]], cfg: AdaptConfig) -> dict[str, Any]:
 
 def write_outputs(runs: list[dict[str, Any]], cfg: AdaptConfig, out: Path, command: str) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "adaptation.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["arm", "seed", "family", "map_seed", "end_step", "reward_per_step", "contacts", "vetoes",
-                         "forward_share"])
-        for r in runs:
-            w = windows(r["rows"], cfg.window)
-            for i in range(len(w["end_step"])):
-                writer.writerow([r["arm"], r["seed"], r["family"], r["map_seed"], int(w["end_step"][i]),
-                                 f"{w['reward'][i]:.5f}", int(w["contacts"][i]), int(w["vetoes"][i]),
-                                 f"{w['forward'][i]:.4f}"])
+    fh = io.StringIO(newline="")   # every file written whole and renamed into place: never half a result
+    writer = csv.writer(fh)
+    writer.writerow(["arm", "seed", "family", "map_seed", "end_step", "reward_per_step", "contacts", "vetoes",
+                     "forward_share"])
+    for r in runs:
+        w = windows(r["rows"], cfg.window)
+        for i in range(len(w["end_step"])):
+            writer.writerow([r["arm"], r["seed"], r["family"], r["map_seed"], int(w["end_step"][i]),
+                             f"{w['reward'][i]:.5f}", int(w["contacts"][i]), int(w["vetoes"][i]),
+                             f"{w['forward'][i]:.4f}"])
     summary = {"command": command, "config": {**asdict(replace(cfg, online=None)), "move_step": cfg.move_step,
                                               "online": cfg.online.summary()},
                "runs": [{k: v for k, v in r.items() if k != "rows"} for r in runs],
                "summary": summarise(runs, cfg)}
-    (out / "adaptation.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_atomic(out / "adaptation.csv", fh.getvalue())
+    write_atomic(out / "adaptation.json", json.dumps(summary, indent=2) + "\n")
     plot(runs, cfg, out / "adaptation.png")
     return summary
 

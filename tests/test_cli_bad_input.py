@@ -178,12 +178,33 @@ def test_a_command_needing_torch_says_which_extra_in_one_line(files, line):
     assert sorted(p.name for p in files["dir"].iterdir()) == before, "something was made before the answer"
 
 
-@pytest.mark.slow   # one short evaluation of the baselines and the shipped model, a few seconds
-def test_eval_runs_without_torch(tmp_path):
+TRAIN_ONLY = tuple(m for m, extra in EXTRA_OF_MODULE.items() if extra == "train")   # matplotlib is in sim too
+
+
+def test_eval_runs_without_the_train_extra(tmp_path):
     out = mmqn("eval", SHIPPED, "--episodes", "1", "--steps", "5", "--families", "rooms",
-               "--out", tmp_path / "e.json", block=("torch", "stable_baselines3", "tensorboard"))
+               "--out", tmp_path / "e.json", block=TRAIN_ONLY)
     assert out.returncode == 0, out.stderr
     assert "mmqn (memory 5)" in out.stdout and (tmp_path / "e.json").is_file()
+
+
+def test_the_other_commands_import_no_train_extra():
+    """What the commands outside NEEDS_TRAIN import when they run (their lazy imports too)
+    loads after `make demo`: a torch import added to one of these chains fails here."""
+    lazy = {"eval": ["training.eval_policies"], "adapt": ["training.adaptation"],
+            "dock-trials": ["hil_sim.standin.dock_trials"], "map": ["hil_sim.world.map_render"],
+            "demo": ["mmqn_cli.demo", "hil_sim.standin.launch", "hil_sim.standin.baseline"],
+            "hil": ["mmqn_cli.hil", "hil_sim.standin.node"], "run": ["mmqn_cli.run", "controller.ros.spin"]}
+    from mmqn_cli.main import COMMANDS
+
+    assert set(lazy) | set(NEEDS_TRAIN) == set(COMMANDS)
+    modules = [COMMANDS[c][0] for c in lazy] + [m for ms in lazy.values() for m in ms]
+    code = ("import importlib, sys\n"
+            f"for m in {TRAIN_ONLY!r}:\n    sys.modules[m] = None\n"
+            f"for m in {modules!r}:\n    importlib.import_module(m)\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0, out.stderr
 
 
 def test_every_extra_module_maps_to_its_pyproject_extra():

@@ -62,9 +62,9 @@ def test_the_checkpoint_directory_is_checked_at_start(tmp_path):
     a_file.write_text("x")
     with pytest.raises(UserInputError, match="found a file"):
         check_store_directory(a_file)
-    with pytest.raises(UserInputError, match="cannot be created"):
+    with pytest.raises(UserInputError, match="cannot create"):
         check_store_directory(a_file / "sub")
-    with pytest.raises(UserInputError, match="cannot be created"):
+    with pytest.raises(UserInputError, match="cannot create"):
         check_store_directory("/proc/mmqn-no-such/ckpt")
     made = check_store_directory(tmp_path / "new" / "ckpt")
     assert made.is_dir() and list(made.iterdir()) == [], "the write probe was left behind"
@@ -82,7 +82,7 @@ def test_a_checkpoint_dir_it_cannot_use_is_refused_at_start(tmp_path, how):
 
     a_file = tmp_path / "not-a-dir"
     a_file.write_text("x")
-    for target, why in ((a_file, "found a file"), (Path("/proc/mmqn-no-such/ckpt"), "cannot be created")):
+    for target, why in ((a_file, "found a file"), (Path("/proc/mmqn-no-such/ckpt"), "cannot create")):
         given = (["--checkpoint-dir", str(target)] if how == "flag"
                  else ["--ros-args", "-p", f"checkpoint_dir:={target}"])
         with node_process(["run", "--learning", *given], unique_domain_id()) as process:
@@ -90,7 +90,7 @@ def test_a_checkpoint_dir_it_cannot_use_is_refused_at_start(tmp_path, how):
             out = process.output()
         errors = [line for line in out.splitlines() if line.startswith("mmqn run: error:")]
         assert "Traceback" not in out and len(errors) == 1, out
-        assert f"checkpoint_dir = '{target}'" in errors[0] and why in errors[0], errors[0]
+        assert f"checkpoint_dir = {target}:" in errors[0] and why in errors[0], errors[0]
         assert a_file.read_text() == "x"
 
 

@@ -63,7 +63,7 @@ from controller.checkpoint.format import (
     remove_path,
     write_synced,
 )
-from controller.errors import UserInputError
+from controller.validation import check_output_dir
 
 
 class CheckpointError(Exception):
@@ -78,26 +78,11 @@ class CheckpointError(Exception):
 
 
 def check_store_directory(directory: str | os.PathLike[str], name: str = "checkpoint_dir") -> Path:
-    """The store's directory, made if missing, checked at start: a file there, a directory that
-    cannot be made, or one that cannot be written in is a UserInputError naming `name`, not a
-    failed save at every checkpoint while the robot drives on. (One probe file, created and
-    removed: os.access is not enough on a read-only mount or for root.)"""
-    path = Path(directory)
-    if path.exists() and not path.is_dir():
-        raise UserInputError(f"{name} = {str(directory)!r}: expected a directory for checkpoints, found a file")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise UserInputError(f"{name} = {str(directory)!r}: expected a directory for checkpoints, but it cannot "
-                             f"be created ({error.strerror or type(error).__name__})") from None
-    try:
-        fd, probe = tempfile.mkstemp(dir=path, prefix=".write-test.")
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as error:
-        raise UserInputError(f"{name} = {str(directory)!r}: expected a directory for checkpoints, but it is not "
-                             f"writable ({error.strerror or type(error).__name__})") from None
-    return path
+    """The store's directory, made if missing, checked at start (controller.validation.check_output_dir,
+    the one output-directory check): a file there, a directory that cannot be made, or one that
+    cannot be written in is a UserInputError naming `name`, not a failed save at every checkpoint
+    while the robot drives on."""
+    return check_output_dir(directory, f"{name} =")
 
 
 @dataclass(frozen=True)

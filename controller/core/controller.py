@@ -29,11 +29,6 @@ from controller.mission.modes import (
 from controller.perception.fusion import Perception
 from controller.perception.perceiver import Perceiver
 from controller.perception.readings import (
-    BatteryReading,
-    BumperReading,
-    DepthReading,
-    DockReading,
-    RangeReading,
     Readings,
     Track,
     battery_note,
@@ -41,6 +36,7 @@ from controller.perception.readings import (
     depth_problem,
     dock_problem,
     range_problem,
+    restored_track,
 )
 from controller.perception.stack import StateStack
 from controller.policy.onnx_policy import (
@@ -354,7 +350,7 @@ class Controller:
                 times = [float(v) for v in arrays["mode_times"]]
                 mode_state = ModeState(Mode(meta["mode"]), times[0], times[1], Mode(meta["resume_mode"]),
                                        times[2], times[3])
-                tracks = {name: _restored_track(name, arrays, meta["tracks"][name]) for name in self._tracks}
+                tracks = {name: restored_track(name, arrays, meta["tracks"][name]) for name in self._tracks}
         except (KeyError, ValueError, TypeError, IndexError) as error:
             raise ValueError(f"controller state: expected a state saved by this controller, found an error: "
                              f"{type(error).__name__}: {error}") from None
@@ -366,23 +362,6 @@ class Controller:
             self._backoff_until = float(arrays["backoff_until"])
             self._driven = None if meta["driven"] is None else int(meta["driven"])
             self._pressed, self._fault = bool(meta["pressed"]), meta["fault"]
-
-
-_READING_TYPES = {"depth": DepthReading, "ir": RangeReading, "battery": BatteryReading, "dock": DockReading,
-                  "bumper": BumperReading}
-
-
-def _restored_track(name: str, arrays: dict[str, np.ndarray], saved: dict[str, Any]) -> Track:
-    track: Track = Track(name)
-    track.stamp, track.refused = float(arrays[f"track.{name}.stamp"]), str(saved["refused"])
-    if saved["present"]:
-        kind = _READING_TYPES[name]
-        values = {}
-        for f in fields(kind):
-            value = np.asarray(arrays[f"track.{name}.{f.name}"])
-            values[f.name] = value.copy() if value.ndim else (bool(value) if value.dtype == bool else float(value))
-        track.latest = kind(**values)
-    return track
 
 
 def check_policy_matches(config: ControllerConfig, policy: QPolicy) -> None:

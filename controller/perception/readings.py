@@ -9,8 +9,8 @@ never reaches the filters. Nothing here raises on bad data: refusing is the answ
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Generic, Protocol, TypeVar
+from dataclasses import dataclass, fields
+from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -183,3 +183,21 @@ def dock_frame_problem(frame_id: str, accepted: tuple[str, ...] = ROBOT_FRAMES) 
     if base in accepted:
         return None
     return f"header.frame_id = {frame_id!r}: expected the robot frame ({' or '.join(accepted)})"
+
+
+READING_TYPES = {"depth": DepthReading, "ir": RangeReading, "battery": BatteryReading, "dock": DockReading,
+                 "bumper": BumperReading}
+
+
+def restored_track(name: str, arrays: dict[str, np.ndarray], saved: dict[str, Any]) -> Track:
+    """A Track as Controller.get_state saved it (`arrays` keys track.<name>.*, `saved` its JSON part)."""
+    track: Track = Track(name)
+    track.stamp, track.refused = float(arrays[f"track.{name}.stamp"]), str(saved["refused"])
+    if saved["present"]:
+        kind = READING_TYPES[name]
+        values = {}
+        for f in fields(kind):
+            value = np.asarray(arrays[f"track.{name}.{f.name}"])
+            values[f.name] = value.copy() if value.ndim else (bool(value) if value.dtype == bool else float(value))
+        track.latest = kind(**values)
+    return track

@@ -58,10 +58,13 @@ def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Poli
         if use_shield:
             p = pipeline.perceiver.perception()
             near.observe(pipeline.perceiver.ir, p.ranges, config.perception.min_range)
-            decision = shield_perceived(action, pipeline.perceiver, p, shield_cfg, near.blocking_turn())
+            decision = shield_perceived(action, pipeline.perceiver, p, shield_cfg, near.blocking())
             action, vetoes = decision.action, vetoes + int(decision.vetoed)
             near.move(velocities[action][0] * dt, velocities[action][1] * dt, dt)
         obs, reward, terminated, truncated, info = env.step(action)
+        if use_shield and info["collision"]:       # the bumper: kept as Controller.step keeps it
+            near.bumped(*velocities[action], pipeline.perceiver.ir, pipeline.perceiver.perception().ranges,
+                        (shield_cfg.left_columns, shield_cfg.right_columns))
         driven = action
         pipeline.step(obs)
         reward_sum += reward

@@ -84,6 +84,7 @@ class ControllerConfig:
     robot_radius: float = 0.175           # m, centre to bumper: the docked pose and the dock exception
     undock_distance: float = 0.3          # m reversed off the dock before turning away
     near_field_memory_s: float = 3.0      # the shield remembers close returns this long (0: off)
+    contact_memory_s: float = 30.0        # ... and bumper contacts this long (0: off; controller/safety/contact.py)
     # The mission modes' (controller/mission/modes.py).
     dock_lost_s: float = 3.0              # DOCKING without the dock in view (nor held) this long: SEEKING_DOCK
     charging_lost_s: float = 2.0          # CHARGING without a charging BatteryState this long: SEEKING_DOCK
@@ -127,6 +128,14 @@ class ControllerConfig:
     near_field_camera_forward: float = 0.1  # m, lens ahead of the robot's centre
     near_field_depth_near: float = 1.5
     near_field_column_stride: int = 4
+    # Bumper contacts, kept as an arc of rim points (controller/safety/contact.py): centred on a kept
+    # return within contact_touch_range of the rim, else on the nearer side or straight ahead with a
+    # half-width of contact_arc_deg; forward is vetoed while a point lies within contact_ahead of the
+    # body's swept path, and a point further than contact_range from the centre is dropped.
+    contact_arc_deg: float = 45.0
+    contact_touch_range: float = 0.08
+    contact_ahead: float = 0.15
+    contact_range: float = 1.5
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     column_filter: ColumnFilterConfig = field(default_factory=ColumnFilterConfig)
     range_filter: RangeFilterConfig = field(default_factory=RangeFilterConfig)
@@ -142,7 +151,8 @@ class ControllerConfig:
                   "dock_heading_tolerance_deg", "dock_approach_speed", "dock_contact_speed", "dock_min_turn",
                   "dock_lookahead", "dock_phase_timeout_s", "dock_blocked_timeout_s", "dock_hold_s", "dock_fresh_s",
                   "dock_margin", "dock_ir_min_range", "undock_turn_rad", "near_field_ir_min_range",
-                  "near_field_near_range", "near_field_ahead", "near_field_depth_near")
+                  "near_field_near_range", "near_field_ahead", "near_field_depth_near", "contact_touch_range",
+                  "contact_ahead", "contact_range")
         validation.non_negative(self, "near_field_margin", "near_field_camera_forward", error=ControllerConfigError,
                                 qualified=False)
         if not (validation.is_number(self.dock_detection_weight) and 0.0 < self.dock_detection_weight <= 1.0):
@@ -161,6 +171,11 @@ class ControllerConfig:
         if not (validation.is_number(self.near_field_memory_s) and 0.0 <= self.near_field_memory_s <= 10.0):
             raise ControllerConfigError(f"near_field_memory_s = {self.near_field_memory_s!r}: expected seconds in "
                                         "[0, 10] (0 = off)")
+        if not (validation.is_number(self.contact_memory_s) and 0.0 <= self.contact_memory_s <= 300.0):
+            raise ControllerConfigError(f"contact_memory_s = {self.contact_memory_s!r}: expected seconds in "
+                                        "[0, 300] (0 = off)")
+        if not (validation.is_number(self.contact_arc_deg) and 0.0 <= self.contact_arc_deg <= 90.0):
+            raise ControllerConfigError(f"contact_arc_deg = {self.contact_arc_deg!r}: expected degrees in [0, 90]")
         for name, (low, high, above) in DOCK_TOLERANCES.items():
             value = getattr(self, name)
             if not (validation.is_number(value) and (value > low if above else value >= low) and value <= high):
@@ -220,7 +235,10 @@ class ControllerConfig:
             min_range=self.near_field_ir_min_range, near_range=self.near_field_near_range,
             margin=self.near_field_margin, ahead=self.near_field_ahead, memory_s=float(self.near_field_memory_s),
             camera_hfov_deg=self.near_field_camera_hfov_deg, camera_forward=self.near_field_camera_forward,
-            depth_near=self.near_field_depth_near, column_stride=self.near_field_column_stride)
+            depth_near=self.near_field_depth_near, column_stride=self.near_field_column_stride,
+            contact_memory_s=float(self.contact_memory_s), contact_ahead=self.contact_ahead,
+            contact_range=self.contact_range, contact_arc_deg=self.contact_arc_deg,
+            contact_touch_range=self.contact_touch_range)
 
     def expected_contract(self) -> ExpectedContract:
         p = self.perception

@@ -192,7 +192,7 @@ class Controller:
         # The ε schedule's clock: EXPLORING only, so ε resumes after a charge where it paused.
         self.steps += int(mode is Mode.EXPLORING)
         decision = shield_perceived(chosen, self.perceiver, self._perception, self._shield,
-                                    self._near.blocking_turn())
+                                    self._near.blocking())
         self.vetoes += int(decision.vetoed)
         reason = f"shield: {decision.reason}" if decision.vetoed else "policy"
         linear, angular = self._velocities[decision.action]
@@ -261,7 +261,15 @@ class Controller:
         if began:
             self.collisions += 1
             self._backoff_until = now + self.config.backoff_s
+            self._remember_contact()
         return began
+
+    def _remember_contact(self) -> None:
+        """Keep where the body touched, for the shield (controller/safety/contact.py): the bumper is
+        the one sensor that saw an edge in the blind wedge, and backing off does not clear it."""
+        last, ranges = self._last, None if self._perception is None else self._perception.ranges
+        self._near.bumped(last.linear if last else 0.0, last.angular if last else 0.0, self.perceiver.ir, ranges,
+                          (self._shield.left_columns, self._shield.right_columns))
 
     def _dock_drive(self, now: float) -> Drive:
         """controller/mission/docking.py decides; the charging contacts (BatteryState) end DOCKING."""
@@ -317,6 +325,7 @@ class Controller:
     def get_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         arrays = with_prefix("perceiver.", self.perceiver.get_state())
         arrays.update(with_prefix("stack.", self.stack.get_state()))
+        arrays.update(with_prefix("near.", self._near.get_state()))
         arrays["mode_times"] = np.array([getattr(self.mode_state, n) for n in self._MODE_TIMES], dtype=np.float64)
         arrays["backoff_until"] = np.array(self._backoff_until, dtype=np.float64)
         tracks = {}
@@ -347,6 +356,8 @@ class Controller:
                 perceiver.set_state(under_prefix(arrays, "perceiver."))
                 stack = StateStack(self.config.memory_frames, self.config.perception.columns)
                 stack.set_state(under_prefix(arrays, "stack."))
+                near = NearField(self._near.cfg)
+                near.set_state(under_prefix(arrays, "near."))
                 times = [float(v) for v in arrays["mode_times"]]
                 mode_state = ModeState(Mode(meta["mode"]), times[0], times[1], Mode(meta["resume_mode"]),
                                        times[2], times[3])
@@ -358,6 +369,7 @@ class Controller:
         self.rng.bit_generator.state = rng.bit_generator.state
         if exact:
             self.perceiver, self.stack, self.mode_state, self._tracks = perceiver, stack, mode_state, tracks
+            self._near = near
             self.learning = bool(meta["learning"])
             self._backoff_until = float(arrays["backoff_until"])
             self._driven = None if meta["driven"] is None else int(meta["driven"])

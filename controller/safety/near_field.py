@@ -9,6 +9,11 @@ seconds, carries them along by the motion the controller commanded (no odometry 
 subscribed, docs/design.md §3; over a few seconds dead reckoning from the commands is close enough),
 and says when one of them lies in the path a forward step would sweep.
 
+It keeps bumper contacts too (touch(), controller/safety/contact.py picks where on the rim):
+an edge that no sensor sees is known only from having been hit, and a contact kept as points
+on the rim is carried with the motion like a return, for contact_memory_s, and vetoes forward
+into that place until the robot has turned clear of it.
+
 Pure numpy; the controller core and the evaluation share it.
 """
 from __future__ import annotations
@@ -19,6 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.actions import LEFT, RIGHT
+from controller.safety.contact import ContactArc, touched_arc
+
+RETURN_REASON = "obstacle beside (near-field memory)"
+CONTACT_REASON = "a contact there (bumper memory)"
 
 
 @dataclass(frozen=True)
@@ -38,11 +47,24 @@ class NearFieldConfig:
     camera_forward: float                 # m, lens ahead of the robot's centre
     depth_near: float
     column_stride: int
+    # Bumper contacts (touch()): kept this long (0: off), within contact_range of the centre; a
+    # forward step is vetoed while one lies in the swept path within contact_ahead of the body.
+    contact_memory_s: float
+    contact_ahead: float
+    contact_range: float
+    contact_arc_deg: float                # where on the rim: controller/safety/contact.py
+    contact_touch_range: float
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.memory_s) and self.memory_s >= 0):
             raise ValueError(f"NearFieldConfig.memory_s = {self.memory_s!r}: expected seconds >= 0 (0: off)")
-        for name in ("robot_radius", "min_range", "near_range", "ahead", "depth_near"):
+        if not (math.isfinite(self.contact_memory_s) and self.contact_memory_s >= 0):
+            raise ValueError(f"NearFieldConfig.contact_memory_s = {self.contact_memory_s!r}: "
+                             "expected seconds >= 0 (0: off)")
+        if not (math.isfinite(self.contact_arc_deg) and 0.0 <= self.contact_arc_deg <= 90.0):
+            raise ValueError(f"NearFieldConfig.contact_arc_deg = {self.contact_arc_deg!r}: expected degrees in [0, 90]")
+        for name in ("robot_radius", "min_range", "near_range", "ahead", "depth_near", "contact_ahead",
+                     "contact_range", "contact_touch_range"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"NearFieldConfig.{name} = {value!r}: expected a finite number > 0")
@@ -70,6 +92,50 @@ class NearField:
 
     def reset(self) -> None:
         self._x = self._y = self._age = np.empty(0)
+        self._cx = self._cy = self._cage = np.empty(0)     # bumper contacts, oldest first
+        self._cturn = np.empty(0, dtype=np.int64)           # the turn that clears each one
+
+    _STATE = ("x", "y", "age", "cx", "cy", "cage", "cturn")
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """The kept returns and contacts, for a checkpoint (Controller.get_state)."""
+        return {name: getattr(self, "_" + name).copy() for name in self._STATE}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """What get_state() gave; checked whole before anything changes."""
+        arrays = {name: np.asarray(state[name]) for name in self._STATE}
+        if len({len(arrays[n]) for n in ("x", "y", "age")}) != 1 or \
+                len({len(arrays[n]) for n in ("cx", "cy", "cage", "cturn")}) != 1:
+            raise ValueError("near-field state: expected arrays of one length per point set")
+        for name, value in arrays.items():
+            setattr(self, "_" + name, value.astype(np.int64 if name == "cturn" else np.float64).ravel())
+
+    @property
+    def contacts(self) -> np.ndarray:
+        """[N, 3]: the kept contact points, x, y in metres, age in seconds (a copy)."""
+        return np.column_stack([self._cx, self._cy, self._cage])
+
+    def bumped(self, linear: float, angular: float, ir: np.ndarray, ranges: np.ndarray | None,
+               sections: tuple[tuple[int, int], tuple[int, int]]) -> ContactArc:
+        """The bumper fired while driving (`linear`, `angular`): keep the arc of the rim it most likely
+        touched (controller/safety/contact.py, from the kept returns, `ir` and the camera's side
+        `sections` of `ranges`). The controller core and the evaluation both call this."""
+        arc = touched_arc(linear, angular, self.points, ir, ranges, sections, self.cfg.robot_radius,
+                          self.cfg.contact_touch_range, math.radians(self.cfg.contact_arc_deg))
+        self.touch(arc.bearings, arc.turn)
+        return arc
+
+    def touch(self, bearings: np.ndarray, turn: int) -> None:
+        """Keep a bumper contact: points on the rim at `bearings` (radians, robot frame), and the
+        turn in place (LEFT or RIGHT) that clears them."""
+        if self.cfg.contact_memory_s == 0.0:
+            return
+        b = np.asarray(bearings, dtype=np.float64).ravel()
+        r = self.cfg.robot_radius
+        self._cx = np.concatenate([self._cx, r * np.cos(b)])
+        self._cy = np.concatenate([self._cy, r * np.sin(b)])
+        self._cage = np.concatenate([self._cage, np.zeros(len(b))])
+        self._cturn = np.concatenate([self._cturn, np.full(len(b), int(turn), dtype=np.int64)])
 
     @property
     def points(self) -> np.ndarray:
@@ -126,31 +192,56 @@ class NearField:
 
     def move(self, linear_m: float, angular_rad: float, dt: float) -> None:
         """The robot drove `linear_m` forward and turned `angular_rad` (left positive) in `dt` s:
-        the kept points move the other way, and age; those older than memory_s go."""
-        if not len(self._x):
-            return
-        half = 0.5 * angular_rad                     # the chord of the arc points along the mid heading
-        x = self._x - linear_m * math.cos(half)
-        y = self._y - linear_m * math.sin(half)
-        c, s = math.cos(-angular_rad), math.sin(-angular_rad)
-        x, y, age = c * x - s * y, s * x + c * y, self._age + dt
-        if age[0] > self.cfg.memory_s:               # oldest first: drop a prefix
-            keep = age <= self.cfg.memory_s
-            x, y, age = x[keep], y[keep], age[keep]
-        self._x, self._y, self._age = x, y, age
+        the kept points move the other way, and age; returns older than memory_s go, and
+        contacts older than contact_memory_s or further than contact_range."""
+        if len(self._x):
+            x, y = _carried(self._x, self._y, linear_m, angular_rad)
+            age = self._age + dt
+            if age[0] > self.cfg.memory_s:           # oldest first: drop a prefix
+                keep = age <= self.cfg.memory_s
+                x, y, age = x[keep], y[keep], age[keep]
+            self._x, self._y, self._age = x, y, age
+        if len(self._cx):
+            x, y = _carried(self._cx, self._cy, linear_m, angular_rad)
+            age = self._cage + dt
+            keep = (age <= self.cfg.contact_memory_s) & (x * x + y * y <= self.cfg.contact_range ** 2)
+            self._cx, self._cy, self._cage, self._cturn = x[keep], y[keep], age[keep], self._cturn[keep]
 
     def blocking_turn(self) -> int | None:
-        """The turn away from the nearest kept point in a forward step's swept path, or None."""
+        """blocking()'s turn, or None."""
+        block = self.blocking()
+        return None if block is None else block[0]
+
+    def blocking(self) -> tuple[int, str] | None:
+        """(turn, why) when a forward step's swept path holds a kept contact (the turn that clears
+        the newest one) or else a kept return (the turn away from the nearest); None when clear."""
+        reach = self.cfg.robot_radius + self.cfg.margin
+        if len(self._cx):
+            blocking = np.flatnonzero(_gap_ahead(self._cx, self._cy, reach) < self.cfg.contact_ahead)
+            if len(blocking):
+                return int(self._cturn[blocking[-1]]), CONTACT_REASON
         if not len(self._x):
             return None
-        x, y = self._x, self._y
-        reach = self.cfg.robot_radius + self.cfg.margin
-        inside = (x > 0.0) & (np.abs(y) < reach)
-        if not inside.any():
-            return None
-        yi = y[inside]
-        gap = x[inside] - np.sqrt(np.maximum(reach * reach - yi ** 2, 0.0))   # to the body's front edge
+        gap = _gap_ahead(self._x, self._y, reach)
         k = int(np.argmin(gap))
         if not gap[k] < self.cfg.ahead:
             return None
-        return RIGHT if yi[k] > 0.0 else LEFT
+        return (RIGHT if self._y[k] > 0.0 else LEFT), RETURN_REASON
+
+
+def _carried(x: np.ndarray, y: np.ndarray, linear_m: float, angular_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """Robot-frame points after the robot drove `linear_m` along the chord and turned `angular_rad`."""
+    half = 0.5 * angular_rad                         # the chord of the arc points along the mid heading
+    x = x - linear_m * math.cos(half)
+    y = y - linear_m * math.sin(half)
+    c, s = math.cos(-angular_rad), math.sin(-angular_rad)
+    return c * x - s * y, s * x + c * y
+
+
+def _gap_ahead(x: np.ndarray, y: np.ndarray, reach: float) -> np.ndarray:
+    """Forward travel before the body (widened to `reach`) meets each point; inf for points
+    outside the swept corridor or behind."""
+    inside = (x > 0.0) & (np.abs(y) < reach)
+    gap = np.full(len(x), np.inf)
+    gap[inside] = x[inside] - np.sqrt(np.maximum(reach * reach - y[inside] ** 2, 0.0))   # to the front edge
+    return gap

@@ -66,22 +66,22 @@ def freer_turn(ranges: np.ndarray, cfg: ShieldConfig) -> int:
 
 
 def shield(action: int, ranges: np.ndarray, unknown: np.ndarray, ir_centre: float, ir_centre_valid: bool,
-           cfg: ShieldConfig, depth_return: bool = True, beside: int | None = None,
+           cfg: ShieldConfig, depth_return: bool = True, beside: tuple[int, str] | None = None,
            ir_return: bool = True) -> ShieldDecision:
-    """`beside`: controller.safety.near_field's turn away from something remembered in the path that
-    no sensor sees now (None: nothing there)."""
+    """`beside`: controller.safety.near_field's (turn, why) away from something remembered in the
+    path that no sensor sees now, a return or a bumper contact (None: nothing there)."""
     if action != FORWARD:
         return ShieldDecision(action, False, "")
     reason = ahead_blocked(ranges, unknown, ir_centre, ir_centre_valid, cfg, depth_return, ir_return)
     if reason is not None:
         return ShieldDecision(freer_turn(ranges, cfg), True, reason)
     if beside is not None:
-        return ShieldDecision(beside, True, "obstacle beside (near-field memory)")
+        return ShieldDecision(beside[0], True, beside[1])
     return ShieldDecision(action, False, "")
 
 
 def shield_perceived(action: int, perceiver: Any, perception: Any, cfg: ShieldConfig,
-                     beside: int | None = None) -> ShieldDecision:
+                     beside: tuple[int, str] | None = None) -> ShieldDecision:
     """shield() on what a controller.perception.perceiver.Perceiver holds now: `perception` (its fused
     ranges), the filtered centre IR, and whether the newest depth frame and the newest centre
     IR reading measured anything ahead. The controller core and the evaluation both call this."""

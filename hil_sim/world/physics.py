@@ -183,6 +183,15 @@ class World:
         """The bumper switch: touching an obstacle at the end of the last control period."""
         return self._in_contact
 
+    def contact_point(self) -> tuple[float, float] | None:
+        """Where the robot touches an obstacle now (map frame, the mean of the contact points;
+        None: it touches nothing). For evaluation: no sensor on the robot reports it."""
+        points = [p[6][:2] for p in pb.getContactPoints(bodyA=self._robot, physicsClientId=self.client)
+                  if p[8] <= CONTACT_DISTANCE and p[2] != self._dock_body]
+        if not points:
+            return None
+        return float(np.mean([q[0] for q in points])), float(np.mean([q[1] for q in points]))
+
     def docked(self) -> bool:
         """Charging contacts touch: aligned with the dock within the configured tolerances."""
         if not self.config.dock.present:

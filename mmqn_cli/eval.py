@@ -15,15 +15,24 @@ from mmqn_cli.inputs import check_model
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("models", type=Path, nargs="*", help="ONNX models to evaluate (baselines always run)")
     parser.add_argument("--episodes", type=int, default=10, help="episodes per policy (one held-out map each)")
-    parser.add_argument("--steps", type=int, default=1500, help="steps per episode (coverage after N steps)")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="steps per episode (coverage after N steps; default 1500, 3600 with --long-run)")
     parser.add_argument("--families", nargs="+", default=None, help="map families (default: all)")
     parser.add_argument("--sb3", type=Path, nargs="*", default=[], help="SB3 DQN models (from mmqn sb3) to add")
     parser.add_argument("--sb3-memory", type=int, default=5, help="the memory size the SB3 models were trained with")
     parser.add_argument("--out", type=Path, default=None, help="write the table as JSON here")
     parser.add_argument("--force", action="store_true", help="overwrite the --out file if it exists")
+    parser.add_argument("--long-run", action="store_true",
+                        help="instead: the controller itself (shield, contact memory, back-off) left alone on "
+                             "--maps-per-family maps of each family for --steps steps each (default 3600): "
+                             "contacts per 1,000 steps, repeats at one place, the worst map")
+    parser.add_argument("--maps-per-family", type=int, default=4, help="with --long-run: held-out maps per family")
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.long_run:
+        return long_run_main(args)
+    args.steps = 1500 if args.steps is None else args.steps
     if args.episodes < 1 or args.steps < 1:
         raise UserInputError(f"--episodes {args.episodes} --steps {args.steps}: expected integers >= 1")
     for path in args.models:   # the controller's own check, at the model's own memory size
@@ -57,5 +66,47 @@ def main(args: argparse.Namespace) -> int:
               f"{r['collisions_per_1000']:9.2f} {r['stuck_fraction']:6.1%} {r['reward']:8.1f} {r['vetoes']:7.0f}")
     if args.out:
         write_atomic(args.out, json.dumps(rows, indent=1) + "\n")
+        print(f"wrote {args.out}")
+    return 0
+
+
+def long_run_main(args: argparse.Namespace) -> int:
+    """`mmqn eval --long-run MODEL`: training/long_run.py on each family's first held-out maps."""
+    from hil_sim.world.env import ALL_FAMILIES
+
+    if len(args.models) != 1 or args.sb3:
+        raise UserInputError(f"--long-run with models {[str(m) for m in args.models]}"
+                             f"{' and --sb3' if args.sb3 else ''}: expected exactly one ONNX model")
+    steps = 3600 if args.steps is None else args.steps
+    if steps < 1 or args.maps_per_family < 1:
+        raise UserInputError(f"--steps {steps} --maps-per-family {args.maps_per_family}: expected integers >= 1")
+    families = tuple(args.families or ALL_FAMILIES)
+    bad = [f for f in families if f not in ALL_FAMILIES]
+    if bad:
+        raise UserInputError(f"--families {bad}: expected some of {list(ALL_FAMILIES)}")
+    model = args.models[0]
+    check_model(model, "model")          # the controller's own check, at its default contract: what it drives
+    if args.out is not None:
+        check_output_file(args.out, "--out", args.force)
+    from training.long_run import LongRunConfig, long_run, summary
+
+    cfg = LongRunConfig(steps=steps, maps_per_family=args.maps_per_family, families=families)
+    runs = long_run(model, cfg)
+    rows = [r.row(cfg) for r in runs]
+    print(f"{'family':10} {'map':>6} {'coverage':>9} {'contacts':>8} {'per 1000':>8} {'repeats':>7} {'vetoes':>7}")
+    for r in rows:
+        print(f"{r['family']:10} {r['map_seed']:6d} {r['coverage']:9.1%} {r['contacts']:8d} "
+              f"{r['contacts_per_1000']:8.2f} {r['repeats_within_window']:7d} {r['vetoes']:7d}")
+    total = summary(runs, cfg)
+    worst = total["worst"]
+    print(f"all {total['maps']} maps, {total['steps']} steps: {total['contacts']} contacts, "
+          f"{total['contacts_per_1000']:.3f} per 1,000 steps, {total['repeats_within_window']} at the place of "
+          f"another within {cfg.repeat_window_s:.0f} s ({cfg.same_place_m} m), coverage {total['coverage']:.1%}; "
+          f"worst map {worst['family']} {worst['map_seed']} ({worst['contacts_per_1000']:.2f} per 1,000 steps, "
+          f"{worst['repeats_within_window']} repeats)")
+    if args.out:
+        config = {"steps": steps, "maps_per_family": args.maps_per_family, "families": list(families),
+                  "same_place_m": cfg.same_place_m, "repeat_window_s": cfg.repeat_window_s}
+        write_atomic(args.out, json.dumps({"config": config, "summary": total, "maps": rows}, indent=1) + "\n")
         print(f"wrote {args.out}")
     return 0

@@ -80,3 +80,22 @@ def test_the_shipped_controller_too(memory_s, most):
         assert len(contacts) >= 3, contacts
     else:
         assert len(contacts) <= most, contacts
+
+
+def test_mmqn_eval_long_run_reports_each_map_and_the_worst(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "long.json"
+    done = subprocess.run([sys.executable, "-m", "mmqn_cli.main", "eval", str(SHIPPED), "--long-run", "--steps", "60",
+                           "--maps-per-family", "1", "--families", "rooms", "paper", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "worst map" in done.stdout and "per 1,000 steps" in done.stdout
+    table = json.loads(out.read_text())
+    assert [m["family"] for m in table["maps"]] == ["rooms", "paper"] and table["summary"]["steps"] == 120
+    assert set(table["summary"]["worst"]) >= {"family", "map_seed", "contacts_per_1000", "repeats_within_window"}
+    bad = subprocess.run([sys.executable, "-m", "mmqn_cli.main", "eval", str(SHIPPED), str(SHIPPED), "--long-run"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and "exactly one ONNX model" in bad.stderr

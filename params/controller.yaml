@@ -36,6 +36,9 @@ mmqn_controller:
     # seconds the shield remembers a close IR or camera return after it leaves every sensor's view,
     # and vetoes forward into it (docs/controller.md); 0 = off; [0, 10]
     near_field_memory_s: 3.0
+    # seconds the shield remembers where the bumper touched and vetoes forward into that place until
+    # the robot has turned clear (docs/controller.md); 0 = off; [0, 300]
+    contact_memory_s: 30.0
     # a depth, IR or bumper reading older than this stops the robot
     sensor_timeout_s: 0.5
     # a battery reading older than this counts as unknown (low)

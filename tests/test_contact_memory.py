@@ -28,22 +28,17 @@ def arc(linear=0.25, angular=0.0, seen=NONE_SEEN, ir=CLEAR, ranges=None):
     return touched_arc(linear, angular, seen, ir, ranges, SECTIONS, R, CONFIG.contact_touch_range, ARC)
 
 
-def test_nothing_seen_driving_forward_is_an_arc_straight_ahead_cleared_toward_the_freer_side():
+def test_nothing_seen_driving_forward_is_the_whole_front_half_cleared_toward_the_freer_side():
     even = arc(ranges=np.full(80, 3.0))
-    assert "straight ahead" in even.why
-    assert np.degrees(even.bearings).min() == pytest.approx(-45.0)
-    assert np.degrees(even.bearings).max() == pytest.approx(45.0)
-    slightly = arc(ranges=np.r_[np.full(20, 2.95), np.full(40, 3.0), np.full(20, 3.0)])   # within 0.1 m: no side
-    assert "straight ahead" in slightly.why and slightly.turn == RIGHT                      # toward the freer right
-    camera_side = arc(ranges=np.r_[np.full(20, 1.0), np.full(40, 3.0), np.full(20, 3.0)])
-    assert "nearer side" in camera_side.why and camera_side.turn == RIGHT
-
-
-def test_a_nearer_side_centres_the_arc_there_and_the_turn_goes_away_from_it():
-    left = arc(ir=np.array([0.56, 0.99, np.inf]))        # the issue's loop: IR left 0.56 m, centre 0.99, right clear
-    assert np.degrees(left.bearings).mean() == pytest.approx(50.0) and left.turn == RIGHT
-    right = arc(ir=np.array([np.inf, np.inf, -np.inf]))  # REP 117: -Inf is closer than the IR's minimum
-    assert np.degrees(right.bearings).mean() == pytest.approx(-50.0) and right.turn == LEFT
+    assert "leading half" in even.why
+    assert np.degrees(even.bearings).min() == pytest.approx(-80.0)
+    assert np.degrees(even.bearings).max() == pytest.approx(80.0)
+    assert arc(ranges=np.r_[np.full(20, 2.9), np.full(60, 3.0)]).turn == RIGHT      # toward the freer right
+    # The issue's loop: IR left 0.56 m, centre 0.99, right clear. A nearer side says nothing of where
+    # the body touched (the evaluation found contacts on the clear side as often), so: the front half.
+    issue = arc(ir=np.array([0.56, 0.99, np.inf]))
+    assert "leading half" in issue.why and issue.turn == RIGHT
+    assert arc(ir=np.array([np.inf, np.inf, -np.inf])).turn == LEFT                  # REP 117 -Inf: closest
 
 
 def test_a_return_kept_at_the_rim_is_what_was_hit():
@@ -52,7 +47,7 @@ def test_a_return_kept_at_the_rim_is_what_was_hit():
     a = arc(seen=seen, ir=np.array([np.inf, np.inf, 0.3]))               # the right IR would say right
     assert "seen" in a.why and a.turn == RIGHT
     assert np.degrees(a.bearings).mean() == pytest.approx(math.degrees(math.atan2(seen[0, 1], seen[0, 0])))
-    assert np.ptp(np.degrees(a.bearings)) == pytest.approx(40.0)
+    assert np.ptp(np.degrees(a.bearings)) == pytest.approx(60.0)
 
 
 def test_reversing_puts_the_contact_behind_where_forward_never_meets_it():
@@ -76,8 +71,8 @@ def test_a_contact_blocks_forward_through_the_back_off_until_turned_clear():
     while near.blocking() is not None:
         near.move(0.0, sign * TURN_STEP, 0.2)
         turns += 1
-        assert turns < 20
-    assert 60.0 <= math.degrees(turns * TURN_STEP) <= 110.0
+        assert turns < 30
+    assert 90.0 <= math.degrees(turns * TURN_STEP) <= 180.0, math.degrees(turns * TURN_STEP)
 
 
 def test_a_contact_is_forgotten_after_contact_memory_s_or_when_far_and_off_at_zero():

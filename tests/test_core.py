@@ -151,12 +151,12 @@ def test_bumper_backs_off_and_counts_one_collision(forward_model):
     assert cmds[0].collision and not cmds[1].collision and c.collisions == 1
     assert all(cmd.linear < 0 for cmd in cmds[:3])
     # Open space all round, so nothing says where it touched: forward is vetoed until the robot has
-    # turned the remembered contact (straight ahead, +-45 deg) out of its path, then it drives on.
-    later = drive(c, 16, start=1.2, bumper=False)
+    # turned the remembered contact (the front half of the rim) out of its path, then it drives on.
+    later = drive(c, 30, start=1.2, bumper=False)
     assert later[0].vetoed and "bumper memory" in later[0].reason and later[0].linear == 0.0
     turned = next(k for k, cmd in enumerate(later) if cmd.linear > 0)
     assert all(cmd.angular == later[0].angular for cmd in later[:turned])   # one way round
-    assert 4 <= turned <= 12, turned        # 0.16 rad a step: about 50-110 deg
+    assert 10 <= turned <= 20, turned       # 0.16 rad a step: about 90-180 deg
 
 
 def test_low_battery_pauses_and_seeks_then_docks(forward_model):

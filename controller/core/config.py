@@ -129,10 +129,10 @@ class ControllerConfig:
     near_field_depth_near: float = 1.5
     near_field_column_stride: int = 4
     # Bumper contacts, kept as an arc of rim points (controller/safety/contact.py): centred on a kept
-    # return within contact_touch_range of the rim, else on the nearer side or straight ahead with a
-    # half-width of contact_arc_deg; forward is vetoed while a point lies within contact_ahead of the
-    # body's swept path, and a point further than contact_range from the centre is dropped.
-    contact_arc_deg: float = 45.0
+    # return within contact_touch_range of the rim, else the leading half (+-contact_arc_deg: 80, as a
+    # forward step cannot touch the rim at 90 deg); forward is vetoed while a point lies within
+    # contact_ahead of the body's swept path, and a point further than contact_range is dropped.
+    contact_arc_deg: float = 80.0
     contact_touch_range: float = 0.08
     contact_ahead: float = 0.15
     contact_range: float = 1.5

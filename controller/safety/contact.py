@@ -11,12 +11,14 @@ robot has turned clear. This module picks the arc (docs/controller.md, "Contacts
 - the half of the body that led the motion at contact: the front when driving forward or
   turning in place, the back when reversing;
 - within it, the bearing of the nearest kept near-field return within `touch_range` of the
-  rim (what was seen there is what was hit), with a narrow arc;
-- else, the side whose IR and camera returns are nearer, if one side is clearly nearer;
-- else straight ahead (or behind), with the widest arc.
+  rim (what was seen there is what was hit), with a narrow arc (±SEEN_ARC);
+- else the whole leading half (±`arc`, 80°: a forward step cannot touch at 90°): nothing
+  says where. Which side's IR is nearer
+  does not tell: in the evaluation the body touched on the side whose IR read clear as often
+  as on the other, since what a side beam sees, the near field keeps and the shield avoids.
 
-And the turn that clears it: away from the arc's side, or toward the freer side when the
-arc is centred. Pure numpy.
+And the turn that clears it: away from the arc's side, or toward the freer side (IR and camera)
+when the arc is centred. Pure numpy.
 """
 from __future__ import annotations
 
@@ -27,9 +29,7 @@ import numpy as np
 
 from controller.actions import LEFT, RIGHT
 
-SIDE_BEARING = math.radians(50.0)   # an arc on one side is centred here
-SIDE_MARGIN = 0.1                   # m: one side is "clearly nearer" by this much
-SEEN_ARC = math.radians(20.0)       # half-width of an arc centred on a seen return
+SEEN_ARC = math.radians(30.0)       # half-width of an arc centred on a seen return
 ARC_STEP = math.radians(10.0)       # the arc's points
 
 
@@ -62,7 +62,7 @@ def touched_arc(linear: float, angular: float, seen: np.ndarray, ir: np.ndarray,
     NearField.points ([N, 3] x, y, age in the robot frame). `ir`: left, centre, right (REP 117).
     `ranges`: the fused camera ranges (column 0 the left) or None. `sections`: the left and
     right camera sections. `touch_range`: m beyond the rim a seen return may be and still be
-    what was hit. `arc`: the half-width (radians) of an arc centred straight ahead or on a side.
+    what was hit. `arc`: the half-width (radians) of the arc when nothing locates the contact.
     """
     back = linear < 0.0 and abs(linear) > 1e-6
     front = math.pi if back else 0.0
@@ -77,12 +77,8 @@ def touched_arc(linear: float, angular: float, seen: np.ndarray, ir: np.ndarray,
         k = int(np.flatnonzero(close)[np.argmin(dist[close])])
         centre = math.atan2(float(y[k]), float(x[k]))
         half, why = SEEN_ARC, "a return seen there"
-    elif abs(left - right) > SIDE_MARGIN and min(left, right) < math.inf:
-        side = 1.0 if left < right else -1.0
-        centre = front + side * (math.pi - SIDE_BEARING if back else SIDE_BEARING)
-        half, why = arc, "the nearer side"
     else:
-        centre, half, why = front, arc, "nothing seen: straight " + ("behind" if back else "ahead")
+        centre, half, why = front, arc, "nothing seen there: the leading half"
     n = max(1, int(round(2 * half / ARC_STEP)) + 1)
     bearings = centre + np.linspace(-half, half, n)
     on_left = math.sin(centre) > 1e-6

@@ -29,11 +29,6 @@ from controller.mission.modes import (
 from controller.perception.fusion import Perception
 from controller.perception.perceiver import Perceiver
 from controller.perception.readings import (
-    BatteryReading,
-    BumperReading,
-    DepthReading,
-    DockReading,
-    RangeReading,
     Readings,
     Track,
     battery_note,
@@ -41,6 +36,7 @@ from controller.perception.readings import (
     depth_problem,
     dock_problem,
     range_problem,
+    restored_track,
 )
 from controller.perception.stack import StateStack
 from controller.policy.onnx_policy import (
@@ -196,7 +192,7 @@ class Controller:
         # The ε schedule's clock: EXPLORING only, so ε resumes after a charge where it paused.
         self.steps += int(mode is Mode.EXPLORING)
         decision = shield_perceived(chosen, self.perceiver, self._perception, self._shield,
-                                    self._near.blocking_turn())
+                                    self._near.blocking())
         self.vetoes += int(decision.vetoed)
         reason = f"shield: {decision.reason}" if decision.vetoed else "policy"
         linear, angular = self._velocities[decision.action]
@@ -265,7 +261,15 @@ class Controller:
         if began:
             self.collisions += 1
             self._backoff_until = now + self.config.backoff_s
+            self._remember_contact()
         return began
+
+    def _remember_contact(self) -> None:
+        """Keep where the body touched, for the shield (controller/safety/contact.py): the bumper is
+        the one sensor that saw an edge in the blind wedge, and backing off does not clear it."""
+        last, ranges = self._last, None if self._perception is None else self._perception.ranges
+        self._near.bumped(last.linear if last else 0.0, last.angular if last else 0.0, self.perceiver.ir, ranges,
+                          (self._shield.left_columns, self._shield.right_columns))
 
     def _dock_drive(self, now: float) -> Drive:
         """controller/mission/docking.py decides; the charging contacts (BatteryState) end DOCKING."""
@@ -321,6 +325,7 @@ class Controller:
     def get_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         arrays = with_prefix("perceiver.", self.perceiver.get_state())
         arrays.update(with_prefix("stack.", self.stack.get_state()))
+        arrays.update(with_prefix("near.", self._near.get_state()))
         arrays["mode_times"] = np.array([getattr(self.mode_state, n) for n in self._MODE_TIMES], dtype=np.float64)
         arrays["backoff_until"] = np.array(self._backoff_until, dtype=np.float64)
         tracks = {}
@@ -351,10 +356,12 @@ class Controller:
                 perceiver.set_state(under_prefix(arrays, "perceiver."))
                 stack = StateStack(self.config.memory_frames, self.config.perception.columns)
                 stack.set_state(under_prefix(arrays, "stack."))
+                near = NearField(self._near.cfg)
+                near.set_state(under_prefix(arrays, "near."))
                 times = [float(v) for v in arrays["mode_times"]]
                 mode_state = ModeState(Mode(meta["mode"]), times[0], times[1], Mode(meta["resume_mode"]),
                                        times[2], times[3])
-                tracks = {name: _restored_track(name, arrays, meta["tracks"][name]) for name in self._tracks}
+                tracks = {name: restored_track(name, arrays, meta["tracks"][name]) for name in self._tracks}
         except (KeyError, ValueError, TypeError, IndexError) as error:
             raise ValueError(f"controller state: expected a state saved by this controller, found an error: "
                              f"{type(error).__name__}: {error}") from None
@@ -362,27 +369,11 @@ class Controller:
         self.rng.bit_generator.state = rng.bit_generator.state
         if exact:
             self.perceiver, self.stack, self.mode_state, self._tracks = perceiver, stack, mode_state, tracks
+            self._near = near
             self.learning = bool(meta["learning"])
             self._backoff_until = float(arrays["backoff_until"])
             self._driven = None if meta["driven"] is None else int(meta["driven"])
             self._pressed, self._fault = bool(meta["pressed"]), meta["fault"]
-
-
-_READING_TYPES = {"depth": DepthReading, "ir": RangeReading, "battery": BatteryReading, "dock": DockReading,
-                  "bumper": BumperReading}
-
-
-def _restored_track(name: str, arrays: dict[str, np.ndarray], saved: dict[str, Any]) -> Track:
-    track: Track = Track(name)
-    track.stamp, track.refused = float(arrays[f"track.{name}.stamp"]), str(saved["refused"])
-    if saved["present"]:
-        kind = _READING_TYPES[name]
-        values = {}
-        for f in fields(kind):
-            value = np.asarray(arrays[f"track.{name}.{f.name}"])
-            values[f.name] = value.copy() if value.ndim else (bool(value) if value.dtype == bool else float(value))
-        track.latest = kind(**values)
-    return track
 
 
 def check_policy_matches(config: ControllerConfig, policy: QPolicy) -> None:

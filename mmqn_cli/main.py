@@ -34,7 +34,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
 # only sim and ros; `make venv` installs every extra). tests/test_cli_bad_input.py checks this
 # table against pyproject.toml.
 EXTRA_OF_MODULE: dict[str, str] = {
-    "torch": "train", "stable_baselines3": "train", "tensorboard": "train", "tqdm": "train",
+    "torch": "train", "stable_baselines3": "train", "tensorboard": "train", "tqdm": "sim",
     "pybullet": "sim", "scipy": "sim", "gymnasium": "sim", "matplotlib": "sim", "mcap": "sim", "mcap_ros2": "sim",
     "rclpy": "ros", "sensor_msgs": "ros", "geometry_msgs": "ros", "std_msgs": "ros", "nav_msgs": "ros",
     "diagnostic_msgs": "ros", "std_srvs": "ros",

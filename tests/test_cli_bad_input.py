@@ -178,7 +178,7 @@ def test_a_command_needing_torch_says_which_extra_in_one_line(files, line):
     assert sorted(p.name for p in files["dir"].iterdir()) == before, "something was made before the answer"
 
 
-TRAIN_ONLY = tuple(m for m, extra in EXTRA_OF_MODULE.items() if extra == "train")   # matplotlib is in sim too
+TRAIN_ONLY = tuple(m for m, extra in EXTRA_OF_MODULE.items() if extra == "train")   # matplotlib, tqdm: in sim too
 
 
 def test_eval_runs_without_the_train_extra(tmp_path):
@@ -186,6 +186,9 @@ def test_eval_runs_without_the_train_extra(tmp_path):
                "--out", tmp_path / "e.json", block=TRAIN_ONLY)
     assert out.returncode == 0, out.stderr
     assert "mmqn (memory 5)" in out.stdout and (tmp_path / "e.json").is_file()
+    long = mmqn("eval", SHIPPED, "--long-run", "--steps", "5", "--maps-per-family", "1", "--families", "rooms",
+                block=TRAIN_ONLY)
+    assert long.returncode == 0 and "worst map" in long.stdout, long.stderr
 
 
 def test_the_other_commands_import_no_train_extra():

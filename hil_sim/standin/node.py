@@ -94,7 +94,9 @@ class HilNode:
         self.clock_pub = n.create_publisher(Clock, "/clock", 10)
         self._clock_msg = Clock
         n.create_subscription(Twist, "cmd_vel", self._on_cmd, 10)   # reliable, as a base driver subscribes
-        n.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, 10)
+        # Depth 100: the lockstep loop takes what waits only between ticks (drain()), and a burst of
+        # reports (a reason that changes every tick) must queue, not overwrite the recording's.
+        n.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, 100)
         # Depth 20, not the publisher's 1: a burst of changes (LOW_BATTERY -> SEEKING_DOCK is one
         # tick) queues here while the lockstep loop waits for cmd_vel, and must not overwrite itself.
         latched = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
@@ -153,6 +155,14 @@ class HilNode:
 
     def spin(self, seconds: float) -> None:
         self.executor.spin_once(timeout_sec=max(0.0, seconds))
+
+    def drain(self, most: int = 16) -> None:
+        """Run the callbacks already waiting (diagnostics, mode changes) without waiting for more.
+        The lockstep wait ends at the tick's cmd_vel, and one spin_once takes one message: what
+        came with it would otherwise wait a tick, and on a busy machine a report could wait
+        until newer ones overwrote it (a 14.6 simulated-second hole in the recorded heartbeat)."""
+        for _ in range(most):
+            self.executor.spin_once(timeout_sec=0.0)
 
     def controller_present(self) -> bool:
         n = self.node
@@ -280,6 +290,7 @@ class Run:
                 if node.gate.expired(wall):
                     break
                 node.spin(node.gate.remaining(wall))
+            node.drain()
             velocity = node.hold.velocity(clock.now)
             self._drive(self.period_s)
             clock = clock.advanced()

@@ -9,7 +9,9 @@ from pathlib import Path
 from controller.validation import check_output_file
 from mmqn_cli.inputs import require
 
-NEEDS = {"training": ("torch",)}   # what a suite needs beyond the sim extra
+# What a suite needs beyond the sim extra: the controller suite times torch eager and a filterpy
+# Kalman loop as its baselines (make bench installs every extra).
+NEEDS = {"training": ("torch",), "controller": ("torch", "filterpy")}
 SUITES = {"env": "bench.env_bench", "controller": "bench.controller_bench", "training": "bench.training_bench",
           "learning": "bench.learning_bench", "ros": "bench.ros_bench"}
 

@@ -166,7 +166,7 @@ def test_an_existing_sb3_model_is_not_overwritten_without_force(files, tmp_path)
 
 @pytest.mark.parametrize("line", ["train --steps 100 --out {dir}/t", "sweep --steps 2000 --out {dir}/s",
                                   "export --run {run} --out {dir}/m.onnx", "sb3 --steps 100 --out {dir}/m.zip",
-                                  "bench --out {dir}/b.json"])
+                                  "bench --out {dir}/b.json", "bench --only controller --quick --out {dir}/b.json"])
 def test_a_command_needing_torch_says_which_extra_in_one_line(files, line):
     args = [part.format(**files) for part in line.split()]
     assert args[0] in NEEDS_TRAIN

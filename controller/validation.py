@@ -7,7 +7,9 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import BinaryIO
 
 from controller.errors import UserInputError
 
@@ -112,15 +114,19 @@ def check_output_file(path: str | os.PathLike[str], name: str, force: bool = Fal
     return target
 
 
-def write_atomic(path: str | os.PathLike[str], data: bytes | str) -> None:
+def write_atomic(path: str | os.PathLike[str], data: bytes | str | Callable[[BinaryIO], object]) -> None:
     """Write to a temporary file beside `path`, fsync, rename: a reader sees the old file or
-    the new one, never half of one."""
+    the new one, never half of one, and a failed write leaves no temporary file. `data`: the
+    bytes or text, or a function that writes them to the open binary file (a figure's savefig).
+    The one atomic write of the project: results, figures, summaries, models' siblings."""
     target = Path(path)
-    payload = data.encode() if isinstance(data, str) else data
     fd, temp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
-            fh.write(payload)
+            if callable(data):
+                data(fh)
+            else:
+                fh.write(data.encode() if isinstance(data, str) else data)
             fh.flush()
             os.fchmod(fh.fileno(), 0o644)   # mkstemp's 0600 would hide the result from other users
             os.fsync(fh.fileno())

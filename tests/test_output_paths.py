@@ -67,3 +67,20 @@ def test_a_failed_write_leaves_the_old_file(tmp_path: Path) -> None:
     with pytest.raises(TypeError):
         write_atomic(target, 42)  # type: ignore[arg-type]
     assert target.read_text() == "old\n" and [p.name for p in tmp_path.iterdir()] == ["e.json"]
+
+
+def test_write_atomic_takes_a_writer_and_leaves_a_file_others_can_read(tmp_path: Path) -> None:
+    """A figure's savefig writes through it too; mkstemp's 0600 is not what a result file gets."""
+    target = tmp_path / "figure.png"
+    write_atomic(target, lambda fh: fh.write(b"\x89PNG fake"))
+    assert target.read_bytes() == b"\x89PNG fake"
+    assert target.stat().st_mode & 0o777 == 0o644
+    assert [p.name for p in tmp_path.iterdir()] == ["figure.png"]
+
+    def broken(fh) -> None:
+        fh.write(b"half")
+        raise RuntimeError("the figure failed")
+
+    with pytest.raises(RuntimeError):
+        write_atomic(target, broken)
+    assert target.read_bytes() == b"\x89PNG fake" and [p.name for p in tmp_path.iterdir()] == ["figure.png"]

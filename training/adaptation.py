@@ -204,9 +204,7 @@ def plot(runs: list[dict[str, Any]], cfg: AdaptConfig, path: Path) -> None:
     fig.suptitle(f"Online learning vs the frozen shipped model: {len(cfg.seeds)} held-out maps, "
                  f"{cfg.movable_boxes} boxes moved at step {cfg.move_step} (band: 95% CI over seeds)")
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
+    write_atomic(path, lambda f: fig.savefig(f, format="png", dpi=110))
 
 
 def run_all(cfg: AdaptConfig, out: Path, command: str, log: Any = print) -> dict[str, Any]:

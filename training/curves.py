@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.validation import write_atomic
+
 
 def plot_learning_curve(run: Path, path: Path, window: int = 5) -> None:
     import matplotlib
@@ -32,6 +34,4 @@ def plot_learning_curve(run: Path, path: Path, window: int = 5) -> None:
         ax.legend(fontsize=8)
     fig.suptitle(f"{run.name}: training episodes (1,000 steps, training maps, ε-greedy)")
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
+    write_atomic(path, lambda f: fig.savefig(f, format="png", dpi=110))

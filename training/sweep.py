@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.validation import write_atomic
 from training.config import TrainConfig
 
 
@@ -117,6 +118,4 @@ def plot_figure6(summary: dict, path: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
+    write_atomic(path, lambda f: fig.savefig(f, format="png", dpi=110))

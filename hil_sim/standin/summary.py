@@ -11,15 +11,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from controller.validation import is_number
+from controller.validation import is_number, write_atomic
 from hil_sim.world.grid import GridMap
 
 
@@ -218,25 +216,9 @@ class RunStats:
         }
 
 
-def _atomic_write(path: Path, write) -> None:
-    """Write through a temp file in the target's directory, fsync, rename into place."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.resolve().parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def write_json(path: Path, data: dict[str, Any]) -> None:
     text = json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n"
-    _atomic_write(path, lambda f: f.write(text.encode()))
+    write_atomic(path, text)
 
 
 TRACE_HEADER = "sim_time,linear,angular,x,y,yaw"
@@ -245,7 +227,7 @@ TRACE_HEADER = "sim_time,linear,angular,x,y,yaw"
 def write_trace(path: Path, rows: Sequence[tuple[float, ...]]) -> None:
     """Every cmd_vel as it arrived: the sim time, the command, and the robot's pose then."""
     lines = [TRACE_HEADER] + [",".join(f"{v:.6g}" if i else f"{v:.3f}" for i, v in enumerate(r)) for r in rows]
-    _atomic_write(path, lambda f: f.write(("\n".join(lines) + "\n").encode()))
+    write_atomic(path, "\n".join(lines) + "\n")
 
 
 def read_trace(path: Path) -> np.ndarray:
@@ -314,7 +296,7 @@ DOCK_INSET_M = 1.2   # half side of the close-up: the staging pose (0.675 m out)
 def render_run_png(grid: GridMap, path: Path, **figure_args: Any) -> None:
     """`run_figure(grid, **figure_args)` written to `path` as a PNG, atomically."""
     fig = run_figure(grid, **figure_args)
-    _atomic_write(path, lambda f: fig.savefig(f, format="png"))
+    write_atomic(path, lambda f: fig.savefig(f, format="png"))
 
 
 def run_figure(grid: GridMap, *, trajectory: Sequence[tuple[float, float, float]],

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 
 import numpy as np
@@ -17,6 +16,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 
+from controller.validation import write_atomic
 from hil_sim.world.grid import Box, GridMap, MapError
 
 _FREE = (1.0, 1.0, 1.0)
@@ -56,7 +56,7 @@ def render_map_png(grid: GridMap, path: str | os.PathLike, *, trajectory: np.nda
     an arrow along its yaw, the start a red triangle pointing along its yaw, `trajectory` ([N, 2] or
     [N, 3] x, y[, yaw]) a thin blue line.
     """
-    directory = _target_dir(path)
+    _target_dir(path)   # checked before the figure is drawn
     shape = grid.occupancy.shape
     seen_m, visited_m = _mask("seen", seen, shape), _mask("visited", visited, shape)
     traj = None
@@ -113,13 +113,7 @@ def render_map_png(grid: GridMap, path: str | os.PathLike, *, trajectory: np.nda
         handles.append(Line2D([], [], color=_TRAJ, linewidth=0.8, label="trajectory"))
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=9)
 
-    fd, tmp = tempfile.mkstemp(prefix=".map-", suffix=".png", dir=directory)
     try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png")
-        os.replace(tmp, os.fspath(path))
+        write_atomic(path, lambda f: fig.savefig(f, format="png"))
     except OSError as e:
         raise MapError(f"render_map_png: cannot write {os.fspath(path)!r}: {e}") from e
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)

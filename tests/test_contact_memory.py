@@ -114,3 +114,15 @@ def test_the_state_round_trips_and_a_bad_one_is_refused_whole():
 def test_bad_contact_settings_are_named(kwargs, needle):
     with pytest.raises(ControllerConfigError, match=needle):
         ControllerConfig(**kwargs)
+
+
+def test_the_contact_memory_works_with_the_near_field_memory_off(forward_model):
+    """near_field_memory_s 0 turns off the kept returns, not the contacts: the step-to-step carry
+    of what is kept must not wipe them."""
+    from tests.test_core import drive, make
+
+    c = make(forward_model, ControllerConfig(near_field_memory_s=0.0, backoff_s=0.5))
+    drive(c, 2)
+    drive(c, 3, start=0.4, bumper=True)
+    later = drive(c, 3, start=1.2, bumper=False)
+    assert later[0].vetoed and "bumper memory" in later[0].reason

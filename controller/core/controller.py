@@ -51,6 +51,7 @@ from controller.safety.shield import shield_perceived
 from controller.state_keys import under_prefix, with_prefix
 
 _STOP = Drive(0.0, 0.0, None, "stop")
+MAX_CARRY_S = 1.0   # the longest gap between steps that dead reckoning from the last command bridges
 
 
 class Controller:
@@ -148,12 +149,14 @@ class Controller:
         return self._last
 
     def _carry_near_field(self, now: float) -> None:
-        """Move the remembered returns by what the last command drove since it was given."""
+        """Move the remembered returns and contacts by what the last command drove since it was given.
+        A gap longer than the returns are kept (at least MAX_CARRY_S, so contacts are carried with
+        the returns' memory off) or a clock jump: nothing remembered still holds."""
         if self._last is None:
             return
         dt = now - self._last_at
-        if not 0.0 <= dt <= self._near.cfg.memory_s:
-            self._near.reset()          # a clock jump or a long gap: nothing remembered still holds
+        if not 0.0 <= dt <= max(self._near.cfg.memory_s, MAX_CARRY_S):
+            self._near.reset()
         elif dt > 0.0:
             self._near.move(self._last.linear * dt, self._last.angular * dt, dt)
 

@@ -186,8 +186,7 @@ class World:
     def contact_point(self) -> tuple[float, float] | None:
         """Where the robot touches an obstacle now (map frame, the mean of the contact points;
         None: it touches nothing). For evaluation: no sensor on the robot reports it."""
-        points = [p[6][:2] for p in pb.getContactPoints(bodyA=self._robot, physicsClientId=self.client)
-                  if p[8] <= CONTACT_DISTANCE and p[2] != self._dock_body]
+        points = [p[6][:2] for p in self._touching()]
         if not points:
             return None
         return float(np.mean([q[0] for q in points])), float(np.mean([q[1] for q in points]))
@@ -238,12 +237,10 @@ class World:
         self.collisions += int(new_collision)
         return StepOutcome(in_contact=contact, new_collision=new_collision, docked=docked)
 
-    def _contact_normals(self) -> list[tuple[float, float]]:
-        """Planar unit normals (pointing at the robot) of what it touches.
-
-        The dock's contacts are the charger while docked, not a collision.
-        """
-        normals = []
+    def _touching(self) -> list[tuple]:
+        """pybullet's contact points of what the robot touches: a collision, the bumper, sliding.
+        The dock's contacts are the charger while docked, not a collision."""
+        points = []
         docked = None
         for point in pb.getContactPoints(bodyA=self._robot, physicsClientId=self.client):
             if point[8] > CONTACT_DISTANCE:
@@ -252,6 +249,13 @@ class World:
                 docked = self.docked() if docked is None else docked
                 if docked:
                     continue
+            points.append(point)
+        return points
+
+    def _contact_normals(self) -> list[tuple[float, float]]:
+        """Planar unit normals (pointing at the robot) of what it touches (_touching)."""
+        normals = []
+        for point in self._touching():
             nx, ny = point[7][0], point[7][1]
             norm = math.hypot(nx, ny)
             if norm > 1e-9:

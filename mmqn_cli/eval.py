@@ -43,13 +43,9 @@ def main(args: argparse.Namespace) -> int:
                                  f"found {'none' if not path.exists() else 'another kind of file'}")
     if args.out is not None:
         check_output_file(args.out, "--out", args.force)
-    from hil_sim.world.env import ALL_FAMILIES
     from training.eval_policies import evaluate, onnx_candidate, random_candidate, reactive_candidate
 
-    families = tuple(args.families or ALL_FAMILIES)
-    bad = [f for f in families if f not in ALL_FAMILIES]
-    if bad:
-        raise UserInputError(f"--families {bad}: expected some of {list(ALL_FAMILIES)}")
+    families = _families(args.families)
     candidates = [random_candidate(0), reactive_candidate()]
     for path in args.models:   # as deployed (turn commitment on), then the bare greedy policy
         candidates += [onnx_candidate(path), onnx_candidate(path, commit_turns=False)]
@@ -70,20 +66,26 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def long_run_main(args: argparse.Namespace) -> int:
-    """`mmqn eval --long-run MODEL`: training/long_run.py on each family's first held-out maps."""
+def _families(given: list[str] | None) -> tuple[str, ...]:
+    """--families, checked (default: all)."""
     from hil_sim.world.env import ALL_FAMILIES
 
+    families = tuple(given or ALL_FAMILIES)
+    bad = [f for f in families if f not in ALL_FAMILIES]
+    if bad:
+        raise UserInputError(f"--families {bad}: expected some of {list(ALL_FAMILIES)}")
+    return families
+
+
+def long_run_main(args: argparse.Namespace) -> int:
+    """`mmqn eval --long-run MODEL`: training/long_run.py on each family's first held-out maps."""
     if len(args.models) != 1 or args.sb3:
         raise UserInputError(f"--long-run with models {[str(m) for m in args.models]}"
                              f"{' and --sb3' if args.sb3 else ''}: expected exactly one ONNX model")
     steps = 3600 if args.steps is None else args.steps
     if steps < 1 or args.maps_per_family < 1:
         raise UserInputError(f"--steps {steps} --maps-per-family {args.maps_per_family}: expected integers >= 1")
-    families = tuple(args.families or ALL_FAMILIES)
-    bad = [f for f in families if f not in ALL_FAMILIES]
-    if bad:
-        raise UserInputError(f"--families {bad}: expected some of {list(ALL_FAMILIES)}")
+    families = _families(args.families)
     model = args.models[0]
     check_model(model, "model")          # the controller's own check, at its default contract: what it drives
     if args.out is not None:

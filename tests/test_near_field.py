@@ -10,7 +10,7 @@ import pytest
 
 from controller.actions import FORWARD, LEFT, RIGHT
 from controller.core.config import ControllerConfig, ControllerConfigError
-from controller.safety.near_field import NearField
+from controller.safety.near_field import RETURN_REASON, NearField
 from tests.test_core import PERIOD, make, readings
 
 NEAR = ControllerConfig().near_field_config()    # NearFieldConfig has no defaults
@@ -25,17 +25,17 @@ def right_ir(value: float) -> np.ndarray:
 def test_a_side_ir_return_at_the_rim_blocks_forward_and_says_which_way_to_turn():
     near = NearField(NEAR)
     near.observe(right_ir(-np.inf))            # closer than the IR's 0.1 m, 30 deg to the right
-    assert near.blocking_turn() == LEFT
+    assert near.blocking() == (LEFT, RETURN_REASON)
     left = NearField(NEAR)
     left.observe(np.array([0.05, np.inf, np.inf]))
-    assert left.blocking_turn() == RIGHT
+    assert left.blocking() == (RIGHT, RETURN_REASON)
 
 
 @pytest.mark.parametrize("ir", [CLEAR, np.array([np.nan] * 3), right_ir(1.0), right_ir(0.3)])
 def test_no_return_an_invalid_one_or_one_further_than_near_range_keeps_nothing(ir):
     near = NearField(NEAR)
     near.observe(ir)
-    assert len(near.points) == 0 and near.blocking_turn() is None
+    assert len(near.points) == 0 and near.blocking() is None
 
 
 def test_turning_away_clears_it_and_the_memory_fades():
@@ -43,17 +43,17 @@ def test_turning_away_clears_it_and_the_memory_fades():
     near.observe(right_ir(-np.inf))
     step = 0.8 * PERIOD                        # the controller's turn rate over one period
     near.move(0.0, step, PERIOD)               # one step to the left: still beside the path
-    assert near.blocking_turn() == LEFT
+    assert near.blocking() == (LEFT, RETURN_REASON)
     for _ in range(8):                          # 8 more: about 80 deg, behind the front half
         near.move(0.0, step, PERIOD)
-    assert near.blocking_turn() is None
+    assert near.blocking() is None
     fading = NearField(replace(NEAR, memory_s=1.0))
     fading.observe(right_ir(-np.inf))
     for _ in range(4):
         fading.move(0.0, 0.0, PERIOD)
-    assert fading.blocking_turn() == LEFT      # 0.8 s old
+    assert fading.blocking() == (LEFT, RETURN_REASON)      # 0.8 s old
     fading.move(0.0, 0.0, 0.3)
-    assert len(fading.points) == 0 and fading.blocking_turn() is None
+    assert len(fading.points) == 0 and fading.blocking() is None
 
 
 def test_a_corner_the_camera_saw_blocks_once_it_is_too_close_to_see():
@@ -64,11 +64,11 @@ def test_a_corner_the_camera_saw_blocks_once_it_is_too_close_to_see():
     ranges[0] = 0.6
     near.observe(CLEAR, ranges)
     x, y = near.points[0, :2]
-    assert y > 0.3 and near.blocking_turn() is None
+    assert y > 0.3 and near.blocking() is None
     near.move(0.0, math.atan2(y, x), PERIOD)
-    assert near.points[0, 1] == pytest.approx(0.0, abs=1e-9) and near.blocking_turn() is None
+    assert near.points[0, 1] == pytest.approx(0.0, abs=1e-9) and near.blocking() is None
     near.move(0.5, 0.0, 2.0)
-    assert near.blocking_turn() is not None
+    assert near.blocking() is not None
     ir_override = FAR.copy()
     ir_override[0] = 0.3                        # below the camera's range: an IR value, which the IR points carry
     other = NearField(NEAR)

@@ -207,11 +207,6 @@ class NearField:
             keep = (age <= self.cfg.contact_memory_s) & (x * x + y * y <= self.cfg.contact_range ** 2)
             self._cx, self._cy, self._cage, self._cturn = x[keep], y[keep], age[keep], self._cturn[keep]
 
-    def blocking_turn(self) -> int | None:
-        """blocking()'s turn, or None."""
-        block = self.blocking()
-        return None if block is None else block[0]
-
     def blocking(self) -> tuple[int, str] | None:
         """(turn, why) when a forward step's swept path holds a kept contact (the turn that clears
         the newest one) or else a kept return (the turn away from the nearest); None when clear."""

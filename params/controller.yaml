@@ -40,9 +40,6 @@ mmqn_controller:
     # seconds the shield remembers a close IR or camera return after it leaves every sensor's view,
     # and vetoes forward into it (docs/controller.md); 0 = off; [0, 10]
     near_field_memory_s: 3.0
-    # seconds the shield remembers such a return while odometry (fresh, and agreeing with the commands)
-    # carries it (docs/controller.md); [0, 60]
-    near_field_odom_memory_s: 10.0
     # seconds the shield remembers where the bumper touched and vetoes forward into that place until
     # the robot has turned clear (docs/controller.md); 0 = off; [0, 300]
     contact_memory_s: 30.0

@@ -106,11 +106,9 @@ def trip(family: str, map_seed: int, seed: int, far_m: float = 5.0, freeze_after
     return out
 
 
-# Seeds whose exploration gets the robot 5 m and a doorway from the dock within 900 s: the trips
-# test homing, and the learned explorer often stays in the dock's room (issue 16; docs/docking.md).
-@pytest.mark.parametrize("family,map_seed,seed", [("rooms", 9972, 0), ("dead_ends", 9972, 1), ("paper", 9970, 0)])
-def test_sent_home_from_another_room_the_robot_docks_along_its_trail(family, map_seed, seed):
-    t = trip(family, map_seed, seed=seed)
+@pytest.mark.parametrize("family", ["rooms", "dead_ends", "paper"])
+def test_sent_home_from_another_room_the_robot_docks_along_its_trail(family):
+    t = trip(family, 9970, seed=0)
     assert t.sent_at is not None, "the robot never got far from the dock"
     assert t.outcome == "CHARGING", t.transitions
     assert any(r.startswith("homing:") for r in t.reasons), "it went home along the trail"
@@ -118,7 +116,7 @@ def test_sent_home_from_another_room_the_robot_docks_along_its_trail(family, map
 
 
 def test_odometry_freezing_mid_seek_falls_back_to_exploring_and_never_drives_blind():
-    t = trip("rooms", 9972, seed=0, freeze_after_s=5.0)
+    t = trip("rooms", 9970, seed=0, freeze_after_s=5.0)
     assert t.sent_at is not None
     assert any("odometry frozen" in f for f in t.fallbacks), t.fallbacks
     assert t.outcome in ("CHARGING", "HUMAN_ASSIST"), t.transitions
@@ -128,12 +126,12 @@ def test_odometry_freezing_mid_seek_falls_back_to_exploring_and_never_drives_bli
 
 
 def test_a_controller_restarted_mid_way_home_still_gets_home():
-    t = trip("rooms", 9972, seed=0, restart_after_s=15.0)
+    t = trip("rooms", 9970, seed=0, restart_after_s=15.0)
     assert t.outcome == "CHARGING", t.transitions
     assert not t.fallbacks, "the restored memory held: odometry continued the trail"
 
 
 def test_after_a_restart_with_odometry_back_at_the_origin_the_trail_is_not_trusted():
-    t = trip("rooms", 9972, seed=0, restart_after_s=15.0, reset_on_restart=True)
+    t = trip("rooms", 9970, seed=0, restart_after_s=15.0, reset_on_restart=True)
     assert any("after the restart odometry is" in f for f in t.fallbacks), t.fallbacks
     assert t.collisions == 0

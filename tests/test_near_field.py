@@ -10,10 +10,6 @@ import pytest
 
 from controller.actions import FORWARD, LEFT, RIGHT
 from controller.core.config import ControllerConfig, ControllerConfigError
-from controller.core.controller import AGEING
-from controller.core.place import PlaceKeeper
-from controller.mission.modes import Mode
-from controller.perception.readings import OdomReading
 from controller.safety.near_field import RETURN_REASON, NearField
 from tests.test_core import PERIOD, make, readings
 
@@ -35,7 +31,7 @@ def test_a_side_ir_return_at_the_rim_blocks_forward_and_says_which_way_to_turn()
     assert left.blocking() == (RIGHT, RETURN_REASON)
 
 
-@pytest.mark.parametrize("ir", [CLEAR, np.array([np.nan] * 3), right_ir(1.0), right_ir(0.6)])
+@pytest.mark.parametrize("ir", [CLEAR, np.array([np.nan] * 3), right_ir(1.0), right_ir(0.3)])
 def test_no_return_an_invalid_one_or_one_further_than_near_range_keeps_nothing(ir):
     near = NearField(NEAR)
     near.observe(ir)
@@ -113,50 +109,3 @@ def test_bad_near_field_config_is_named(kwargs, needle):
 def test_bad_ir_shape_is_named():
     with pytest.raises(ValueError, match=r"ir has shape \(2,\)"):
         NearField(NEAR).observe(np.array([1.0, 2.0]))
-
-
-def test_carried_by_odometry_a_return_is_kept_odom_memory_s_and_blocks_after_a_turn(forward_model):
-    """A corner the right IR saw once, 0.27 m from the rim, passes beside the body; 4.8 s later a
-    right turn has put it in the path of a forward step. Carried by odometry it is still kept:
-    vetoed. Without odometry the commands' dead reckoning keeps it only near_field_memory_s."""
-    for with_odom in (True, False):
-        c = make(forward_model)
-        poses = [(0.0, 0.0)] * 2 + [(0.05 * k, 0.0) for k in range(1, 5)]          # drive 0.2 m
-        poses += [(0.2, -math.radians(40) * k / 20) for k in range(1, 21)]         # turn right 40 deg in 4 s
-        for k, (x, yaw) in enumerate(poses):
-            t = k * PERIOD
-            r = readings(t, ir=right_ir(0.27) if k == 1 else CLEAR)
-            cmd = c.step(replace(r, odom=OdomReading(x, 0.0, yaw, 0.0, 0.0, t) if with_odom else None), t)
-            if k == 5:
-                assert cmd.action == FORWARD, "the corner passes beside the body"
-        if with_odom:
-            assert cmd.action == LEFT and cmd.reason == f"shield: {RETURN_REASON}"
-        else:
-            assert cmd.action == FORWARD
-
-
-def test_odometry_that_stands_still_while_the_commands_drive_is_not_trusted():
-    keeper = PlaceKeeper(ControllerConfig())
-    keeper.accept(OdomReading(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.0)
-    assert keeper.motion(0.0, 0.0, 0.0) is None                           # nothing to compare with yet
-    keeper.accept(OdomReading(0.0, 0.0, 0.0, 0.0, 0.0, 0.2), 0.2)
-    assert keeper.motion(0.2, 0.05, 0.0) is None, "frozen: commanded 5 cm, odometry did not move"
-    keeper.accept(OdomReading(0.05, 0.0, 0.0, 0.25, 0.0, 0.4), 0.4)
-    assert keeper.motion(0.4, 0.05, 0.0) == pytest.approx((0.05, 0.0, 0.0))
-    keeper.accept(OdomReading(0.05, 0.0, 0.0, 0.0, 0.0, 0.6), 0.6)
-    assert keeper.motion(0.6, 0.0, 0.0) == pytest.approx((0.0, 0.0, 0.0)), "standing still, as commanded"
-    keeper.accept(OdomReading(0.05, 0.05, 0.5, 0.0, 0.0, 0.8), 0.8)
-    assert keeper.motion(0.8, 0.05, 0.3) == pytest.approx((0.0, 0.05, 0.5)), "in the frame it had"
-
-
-def test_returns_age_only_while_the_robot_drives():
-    near = NearField(NEAR)
-    near.observe(right_ir(-np.inf))
-    for _ in range(100):                        # 20 s standing on the dock: nothing ages
-        near.move(0.0, 0.0, 0.0)
-    assert near.blocking() == (LEFT, RETURN_REASON)
-    assert Mode.CHARGING not in AGEING and Mode.LOW_BATTERY not in AGEING and Mode.UNDOCKING in AGEING
-    near.shift(0.0, 0.0, 0.0, NEAR.memory_s + 0.1, NEAR.odom_memory_s)
-    assert near.blocking() == (LEFT, RETURN_REASON), "kept odom_memory_s when odometry carries it"
-    near.move(0.0, 0.0, 0.0)
-    assert near.blocking() is None, "dead reckoning keeps it memory_s"

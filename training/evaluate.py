@@ -13,7 +13,6 @@ whose pose lies in another room. On a map of one room no run can leave it.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -21,7 +20,6 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 import numpy as np
 
 from controller.actions import FORWARD
-from controller.geometry import wrap_angle
 from controller.policy.onnx_policy import commit_turn
 from controller.safety.near_field import NearField
 from controller.safety.shield import shield_perceived
@@ -114,14 +112,6 @@ class RoomLog:
                 self.left_s = t
 
 
-def pose_change(before: Any, after: Any) -> tuple[float, float, float]:
-    """(dx, dy) in the frame of pose `before` and the turn, to pose `after` (x, y, yaw)."""
-    x0, y0, yaw0 = (float(v) for v in before)
-    x1, y1, yaw1 = (float(v) for v in after)
-    c, s = math.cos(yaw0), math.sin(yaw0)
-    return c * (x1 - x0) + s * (y1 - y0), -s * (x1 - x0) + c * (y1 - y0), wrap_angle(yaw1 - yaw0)
-
-
 def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Policy, *, seed: int,
                 map_seed: int, family: str, steps: int, use_shield: bool,
                 commit_turns: bool = False) -> EpisodeResult:
@@ -146,10 +136,8 @@ def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Poli
             near.observe(pipeline.perceiver.ir, p.ranges, config.perception.min_range)
             decision = shield_perceived(action, pipeline.perceiver, p, shield_cfg, near.blocking())
             action, vetoes = decision.action, vetoes + int(decision.vetoed)
-            before = info["pose"]
+            near.move(velocities[action][0] * dt, velocities[action][1] * dt, dt)
         obs, reward, terminated, truncated, info = env.step(action)
-        if use_shield:        # carried as by odometry that holds (the true pose here)
-            near.shift(*pose_change(before, info["pose"]), dt, near.cfg.odom_memory_s)
         if use_shield and info["collision"]:       # the bumper: kept as Controller.step keeps it
             near.bumped(*velocities[action], pipeline.perceiver.ir, pipeline.perceiver.perception().ranges,
                         (shield_cfg.left_columns, shield_cfg.right_columns))

@@ -87,8 +87,7 @@ class ControllerConfig:
     docking_timeout_s: float = 120.0      # DOCKING in all (every attempt): HUMAN_ASSIST
     robot_radius: float = 0.175           # m, centre to bumper: the docked pose and the dock exception
     undock_distance: float = 0.3          # m reversed off the dock before turning away
-    near_field_memory_s: float = 3.0      # the shield remembers close returns this long (0: off) ...
-    near_field_odom_memory_s: float = 10.0   # ... and this long while odometry carries them
+    near_field_memory_s: float = 3.0      # the shield remembers close returns this long (0: off)
     contact_memory_s: float = 30.0        # ... and bumper contacts this long (0: off; controller/safety/contact.py)
     # The mission modes' (controller/mission/modes.py).
     dock_lost_s: float = 3.0              # DOCKING without the dock in view (nor held) this long: SEEKING_DOCK
@@ -122,17 +121,16 @@ class ControllerConfig:
     # The shield's near-field memory (controller/safety/near_field.py).
     near_field_bearings_deg: tuple[float, float, float] = (30.0, 0.0, -30.0)   # IR left, centre, right (REP 103)
     near_field_ir_min_range: float = 0.1  # m: an IR -Inf (closer than this) is kept at half of it
-    near_field_near_range: float = 0.5    # m from the rim: IR returns beyond this are not kept (the IR threshold)
-    near_field_margin: float = 0.06       # m of lateral clearance beyond robot_radius (kept points are sparse)
+    near_field_near_range: float = 0.25   # m from the rim: IR returns beyond this are not kept
+    near_field_margin: float = 0.03       # m of lateral clearance beyond robot_radius
     near_field_ahead: float = 0.1         # m of forward travel a kept point must leave free
     # Camera returns nearer than near_field_depth_near are kept too (the nearest of each block of
     # near_field_column_stride columns), since a camera with a 0.5 m minimum range loses a corner it
-    # drives past; 3 m, so one that a zigzag brings into the blind wedge beside the body is kept
-    # from where it was last seen (0.8 m missed some, models/REPORT.md; 1.5 m missed a box corner
-    # the robot passed leaving a 0.75 m gap, validation maps, docs/docking.md).
+    # drives past; 1.5 m, so one that a zigzag brings into the blind wedge beside the body is kept
+    # from where it was last seen (0.8 m missed some, models/REPORT.md).
     near_field_camera_hfov_deg: float = 58.0
     near_field_camera_forward: float = 0.1  # m, lens ahead of the robot's centre
-    near_field_depth_near: float = 3.0
+    near_field_depth_near: float = 1.5
     near_field_column_stride: int = 4
     # Bumper contacts, kept as an arc of rim points (controller/safety/contact.py): centred on a kept
     # return within contact_touch_range of the rim, else the leading half (+-contact_arc_deg: 80, as a
@@ -182,9 +180,6 @@ class ControllerConfig:
         if not (validation.is_number(self.near_field_memory_s) and 0.0 <= self.near_field_memory_s <= 10.0):
             raise ControllerConfigError(f"near_field_memory_s = {self.near_field_memory_s!r}: expected seconds in "
                                         "[0, 10] (0 = off)")
-        if not (validation.is_number(self.near_field_odom_memory_s) and 0.0 <= self.near_field_odom_memory_s <= 60.0):
-            raise ControllerConfigError(f"near_field_odom_memory_s = {self.near_field_odom_memory_s!r}: expected "
-                                        "seconds in [0, 60]")
         if not (validation.is_number(self.contact_memory_s) and 0.0 <= self.contact_memory_s <= 300.0):
             raise ControllerConfigError(f"contact_memory_s = {self.contact_memory_s!r}: expected seconds in "
                                         "[0, 300] (0 = off)")
@@ -248,7 +243,6 @@ class ControllerConfig:
             robot_radius=self.robot_radius, bearings_deg=self.near_field_bearings_deg,
             min_range=self.near_field_ir_min_range, near_range=self.near_field_near_range,
             margin=self.near_field_margin, ahead=self.near_field_ahead, memory_s=float(self.near_field_memory_s),
-            odom_memory_s=float(self.near_field_odom_memory_s),
             camera_hfov_deg=self.near_field_camera_hfov_deg, camera_forward=self.near_field_camera_forward,
             depth_near=self.near_field_depth_near, column_stride=self.near_field_column_stride,
             contact_memory_s=float(self.contact_memory_s), contact_ahead=self.contact_ahead,

@@ -52,7 +52,6 @@ from controller.safety.shield import shield_perceived
 
 _STOP = Drive(0.0, 0.0, None, "stop")
 MAX_CARRY_S = 1.0   # the longest gap between steps that dead reckoning from the last command bridges
-AGEING = (Mode.EXPLORING, Mode.SEEKING_DOCK, Mode.DOCKING, Mode.UNDOCKING)   # kept returns age in these
 
 
 class Controller:
@@ -158,24 +157,16 @@ class Controller:
         return self._last
 
     def _carry_near_field(self, now: float) -> None:
-        """Move the remembered returns and contacts by how the robot moved since the last step:
-        odometry's motion where it holds (PlaceKeeper.motion), else the last command's. They age
-        only while the robot drives. A gap longer than the returns are kept by the commands (at
-        least MAX_CARRY_S, so contacts are carried with the returns' memory off) or a clock jump:
-        nothing remembered still holds."""
+        """Move the remembered returns and contacts by what the last command drove since it was given.
+        A gap longer than the returns are kept (at least MAX_CARRY_S, so contacts are carried with
+        the returns' memory off) or a clock jump: nothing remembered still holds."""
         if self._last is None:
             return
         dt = now - self._last_at
-        linear, angular = self._last.linear * dt, self._last.angular * dt
-        motion = self.place.motion(now, linear, angular)
         if not 0.0 <= dt <= max(self._near.cfg.memory_s, MAX_CARRY_S):
             self._near.reset()
         elif dt > 0.0:
-            driving = dt if self._last.mode in AGEING else 0.0
-            if motion is not None:
-                self._near.shift(*motion, driving, self._near.cfg.odom_memory_s)
-            else:
-                self._near.move(linear, angular, driving)
+            self._near.move(self._last.linear * dt, self._last.angular * dt, dt)
         if 0.0 < dt <= MAX_CARRY_S:
             self.place.carry(self._last.linear, self._last.angular, dt)
 

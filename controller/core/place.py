@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 
 from controller.core.config import ControllerConfig
-from controller.geometry import wrap_angle
 from controller.mission.modes import Mode, Transition
 from controller.navigation import homing
 from controller.navigation.energy import DrainEstimate
@@ -26,9 +25,6 @@ from controller.perception.readings import DockReading, OdomReading
 
 DRIVING = (Mode.EXPLORING, Mode.SEEKING_DOCK, Mode.UNDOCKING)   # drain per metre is measured here
 RESTART_MATCH_M = 1.0   # after a restart, odometry must continue within this of the remembered trail
-# motion(): commands that moved the robot more than this, and odometry that moved less than this
-# share of them, is odometry that froze.
-STILL_M, STILL_RAD, MOVED_SHARE = 0.02, 0.05, 0.2
 
 
 class PlaceKeeper:
@@ -49,7 +45,6 @@ class PlaceKeeper:
         self._last_pose: Pose | None = None
         self._verify = False                  # restored from a checkpoint: check odometry continues the trail
         self.pose: Pose | None = None         # this step's odometry pose (None: none fresh)
-        self._motion_from: tuple[Pose | None, int] | None = None   # motion(): the pose and breaks last time
 
     def configure(self, config: ControllerConfig) -> None:
         self.config = config
@@ -63,23 +58,6 @@ class PlaceKeeper:
 
     def accept(self, reading: OdomReading | None, now: float) -> None:
         self.odom.offer(reading, now, self.config.future_tolerance_s)
-
-    def motion(self, now: float, linear: float, angular: float) -> tuple[float, float, float] | None:
-        """How odometry says the robot moved since the last call: (dx, dy) in the frame it had,
-        and the turn. None without fresh odometry at both ends, across a break in its frame, or
-        when it stood still while the commands (`linear` m, `angular` rad since then) moved the
-        robot: frozen odometry, before the tracker has seen enough to call it that."""
-        pose, breaks = self.odom.pose(now, self.config.sensor_timeout_s), self.odom.breaks
-        last, self._motion_from = self._motion_from, (pose, breaks)
-        if pose is None or last is None or last[0] is None or last[1] != breaks:
-            return None
-        p0 = last[0]
-        c, s = math.cos(p0.yaw), math.sin(p0.yaw)
-        ex, ey = pose.x - p0.x, pose.y - p0.y
-        dx, dy, dyaw = c * ex + s * ey, -s * ex + c * ey, wrap_angle(pose.yaw - p0.yaw)
-        commanded = abs(linear) > STILL_M or abs(angular) > STILL_RAD
-        moved = math.hypot(dx, dy) > MOVED_SHARE * abs(linear) or abs(dyaw) > MOVED_SHARE * abs(angular)
-        return (dx, dy, dyaw) if moved or not commanded else None
 
     def carry(self, linear: float, angular: float, dt: float) -> None:
         self.odom.commanded(linear * dt, angular * dt)
@@ -240,10 +218,6 @@ class PlaceKeeper:
         arrays["drain"] = np.array(self.drain.get_state())
         odom_arrays, odom_meta = self.odom.get_state()
         arrays.update({f"odom.{k}": v for k, v in odom_arrays.items()})
-        m = self._motion_from            # [x, y, yaw, breaks, has a pose, was set]
-        pose_from = (0.0, 0.0, 0.0) if m is None or m[0] is None else tuple(m[0])
-        arrays["motion_from"] = np.array([*pose_from, 0 if m is None else m[1], m is not None and m[0] is not None,
-                                          m is not None], dtype=np.float64)
         return arrays, {"memory": meta, "odom": odom_meta, "driven_m": self._driven_m}
 
     def set_state(self, arrays: dict[str, np.ndarray], meta: dict[str, Any], exact: bool) -> None:
@@ -257,7 +231,5 @@ class PlaceKeeper:
             odom = OdomTracker(self.nav)
             odom.set_state({k[5:]: v for k, v in arrays.items() if k.startswith("odom.")}, meta["odom"])
             self.odom = odom
-            m = np.asarray(arrays.get("motion_from", np.zeros(6)), dtype=np.float64).ravel()
-            self._motion_from = (Pose(*map(float, m[:3])) if m[4] else None, int(m[3])) if m[5] else None
         self.memory, self.drain, self._driven_m = memory, drain, float(meta["driven_m"])
         self._verify = not exact

@@ -156,9 +156,6 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("near_field_memory_s", _DEFAULTS.near_field_memory_s,
               "seconds the shield remembers a close IR or camera return after it leaves every sensor's view, "
               "and vetoes forward into it (docs/controller.md); 0 = off; [0, 10]", bounds=Bounds(0.0, 10.0)),
-    ParamSpec("near_field_odom_memory_s", _DEFAULTS.near_field_odom_memory_s,
-              "seconds the shield remembers such a return while odometry (fresh, and agreeing with the "
-              "commands) carries it (docs/controller.md); [0, 60]", bounds=Bounds(0.0, 60.0)),
     ParamSpec("contact_memory_s", _DEFAULTS.contact_memory_s,
               "seconds the shield remembers where the bumper touched and vetoes forward into that place until "
               "the robot has turned clear (docs/controller.md); 0 = off; [0, 300]", bounds=Bounds(0.0, 300.0)),

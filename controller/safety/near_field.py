@@ -4,13 +4,10 @@ The camera (±29°, and only from 0.5 m) and the IR beams (0°, ±30°) see noth
 robot. A wall corner that a side beam saw within a few centimetres of the rim, or that the
 camera saw on its way past, is still there after a turn or a few steps have taken it out of
 view, and a forward step then clips it: the grazes the shield alone let through
-(models/REPORT.md). NearField keeps those returns as points in the robot frame, carries them
-along by the robot's motion, and says when one of them lies in the path a forward step would
-sweep. The motion is odometry's when it is fresh and agrees with the commands (then a return is
-kept odom_memory_s: wheel odometry with a gyro drifts millimetres in that time), else the
-commands' dead reckoning (then memory_s: a few seconds of it is close enough). Points age only
-while the robot drives (the controller passes no time while it stands on the dock), so what it
-saw on its way onto the dock is still kept when it backs off after a charge.
+(models/REPORT.md). NearField keeps those returns as points in the robot frame for a few
+seconds, carries them along by the motion the controller commanded (no odometry is
+subscribed, docs/design.md §3; over a few seconds dead reckoning from the commands is close enough),
+and says when one of them lies in the path a forward step would sweep.
 
 It keeps bumper contacts too (touch(), controller/safety/contact.py picks where on the rim):
 an edge that no sensor sees is known only from having been hit, and a contact kept as points
@@ -43,8 +40,7 @@ class NearFieldConfig:
     near_range: float                     # returns beyond this, from the rim, are not kept
     margin: float                         # lateral clearance beyond the radius
     ahead: float                          # m of forward travel a kept point must leave free
-    memory_s: float                       # how long a point is kept, carried by the commands (0: off)
-    odom_memory_s: float                  # ... and carried by odometry (Controller._carry_near_field)
+    memory_s: float                       # how long a point is kept (0: off)
     # The depth camera: its returns nearer than depth_near are kept too (the nearest of each
     # block of column_stride columns).
     camera_hfov_deg: float
@@ -62,8 +58,6 @@ class NearFieldConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.memory_s) and self.memory_s >= 0):
             raise ValueError(f"NearFieldConfig.memory_s = {self.memory_s!r}: expected seconds >= 0 (0: off)")
-        if not (math.isfinite(self.odom_memory_s) and self.odom_memory_s >= 0):
-            raise ValueError(f"NearFieldConfig.odom_memory_s = {self.odom_memory_s!r}: expected seconds >= 0")
         if not (math.isfinite(self.contact_memory_s) and self.contact_memory_s >= 0):
             raise ValueError(f"NearFieldConfig.contact_memory_s = {self.contact_memory_s!r}: "
                              "expected seconds >= 0 (0: off)")
@@ -197,26 +191,18 @@ class NearField:
         return self._tan
 
     def move(self, linear_m: float, angular_rad: float, dt: float) -> None:
-        """The robot was commanded `linear_m` forward and `angular_rad` of turn (left positive)
-        over `dt` s of driving (0 while it stands, on the dock: nothing ages there): dead
-        reckoning, so the returns are kept memory_s."""
-        half = 0.5 * angular_rad                     # the chord of the arc points along the mid heading
-        self.shift(linear_m * math.cos(half), linear_m * math.sin(half), angular_rad, dt, self.cfg.memory_s)
-
-    def shift(self, dx: float, dy: float, dyaw: float, dt: float, keep_s: float) -> None:
-        """The robot moved by (`dx`, `dy`) in the frame it had and turned `dyaw` over `dt` s of
-        driving: the kept points move the other way, and age; returns older than `keep_s` go
-        (memory_s after dead reckoning, odom_memory_s after odometry), and contacts older than
-        contact_memory_s or further than contact_range."""
+        """The robot drove `linear_m` forward and turned `angular_rad` (left positive) in `dt` s:
+        the kept points move the other way, and age; returns older than memory_s go, and
+        contacts older than contact_memory_s or further than contact_range."""
         if len(self._x):
-            x, y = _shifted(self._x, self._y, dx, dy, dyaw)
+            x, y = _carried(self._x, self._y, linear_m, angular_rad)
             age = self._age + dt
-            if age[0] > keep_s:                      # oldest first: drop a prefix
-                keep = age <= keep_s
+            if age[0] > self.cfg.memory_s:           # oldest first: drop a prefix
+                keep = age <= self.cfg.memory_s
                 x, y, age = x[keep], y[keep], age[keep]
             self._x, self._y, self._age = x, y, age
         if len(self._cx):
-            x, y = _shifted(self._cx, self._cy, dx, dy, dyaw)
+            x, y = _carried(self._cx, self._cy, linear_m, angular_rad)
             age = self._cage + dt
             keep = (age <= self.cfg.contact_memory_s) & (x * x + y * y <= self.cfg.contact_range ** 2)
             self._cx, self._cy, self._cage, self._cturn = x[keep], y[keep], age[keep], self._cturn[keep]
@@ -238,10 +224,12 @@ class NearField:
         return (RIGHT if self._y[k] > 0.0 else LEFT), RETURN_REASON
 
 
-def _shifted(x: np.ndarray, y: np.ndarray, dx: float, dy: float, dyaw: float) -> tuple[np.ndarray, np.ndarray]:
-    """Robot-frame points after the robot moved by (dx, dy) in its old frame and turned dyaw."""
-    x, y = x - dx, y - dy
-    c, s = math.cos(-dyaw), math.sin(-dyaw)
+def _carried(x: np.ndarray, y: np.ndarray, linear_m: float, angular_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """Robot-frame points after the robot drove `linear_m` along the chord and turned `angular_rad`."""
+    half = 0.5 * angular_rad                         # the chord of the arc points along the mid heading
+    x = x - linear_m * math.cos(half)
+    y = y - linear_m * math.sin(half)
+    c, s = math.cos(-angular_rad), math.sin(-angular_rad)
     return c * x - s * y, s * x + c * y
 
 

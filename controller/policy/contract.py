@@ -21,10 +21,11 @@ from google.protobuf.message import DecodeError
 from onnx import TensorProto
 
 from controller.errors import UserInputError
+from controller.policy.place_input import PLACE_KEY, PlaceInput, decode_place_input, encode_place_input
 
 Weights = Sequence[tuple[np.ndarray, np.ndarray]]   # (W [out, in], b [out]) per layer
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2 added place_input; a format-1 file has none
 MAX_MODEL_BYTES = 64 * 1024 * 1024   # the 400-512-256-3 network is 1.4 MB
 MAX_NODES = 64
 OPSET = 17
@@ -59,18 +60,20 @@ class ExpectedContract:
     ir_threshold: float = 0.5
     control_period_s: float = 0.2
     n_actions: int = 3
+    place_input: PlaceInput | None = None     # what this controller feeds after the stack, if anything
 
     @property
     def width(self) -> int:
-        return input_width(self.memory_frames, self.columns)
+        return input_width(self.memory_frames, self.columns, self.place_input)
 
 
-def input_width(memory_frames: int, columns: int = 80) -> int:
-    """Memory size 0 is the paper's "current vector alone": one frame wide."""
+def input_width(memory_frames: int, columns: int = 80, place: PlaceInput | None = None) -> int:
+    """Memory size 0 is the paper's "current vector alone": one frame wide. A place input's
+    cells x cells values follow the stack."""
     if memory_frames < 0 or columns < 1:
         raise UserInputError(f"memory_frames {memory_frames}, columns {columns}: expected "
                              "memory_frames >= 0 and columns >= 1")
-    return columns * max(memory_frames, 1)
+    return columns * max(memory_frames, 1) + (0 if place is None else place.width)
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,6 +93,7 @@ class ModelMetadata:
     observation_scale: float                  # network input = ranges_m * observation_scale
     training_config: str
     training_config_hash: str
+    place_input: str                          # JSON (place_input.py); "none" for none, as in format 1
     model_id: str
     probe_input: np.ndarray                   # float32 [k, width], already scaled
     probe_output: np.ndarray                  # float32 [k, n_actions]
@@ -107,6 +111,12 @@ class ModelMetadata:
         if self.observation_scale <= 0:
             raise ValueError(f"{PROP_PREFIX}observation_scale: expected > 0, "
                              f"found {self.observation_scale}")
+        object.__setattr__(self, "place_input", encode_place_input(decode_place_input(self.place_input)))
+
+    @property
+    def place(self) -> PlaceInput | None:
+        """The declared place input, parsed (checked at construction)."""
+        return decode_place_input(self.place_input)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, ModelMetadata):
@@ -126,7 +136,9 @@ class ModelMetadata:
             raise _refuse(source, "metadata format_version",
                           f"<= {FORMAT_VERSION} (this controller)" if newer else ">= 1",
                           f"{version} (model)" + (": a newer format; update the controller" * newer))
-        values = {name: _decode(props, name, hint, source)
+        absent: dict[str, Any] = {"place_input": encode_place_input(None)} if version < 2 else {}  # format 1: none
+        values = {name: absent[name] if name in absent and PROP_PREFIX + name not in props
+                  else _decode(props, name, hint, source)
                   for name, hint in get_type_hints(cls).items()}
         try:
             return cls(**values)
@@ -188,12 +200,16 @@ def _same(a: Any, b: Any) -> bool:
 
 def check_contract(metadata: ModelMetadata, expected: ExpectedContract, source: str) -> None:
     pairs = [(f.name, getattr(expected, f.name), getattr(metadata, f.name))
-             for f in fields(expected) if f.name != "n_actions"]
+             for f in fields(expected) if f.name not in ("n_actions", "place_input")]
     pairs.append(("n_actions (action_names)", expected.n_actions, len(metadata.action_names)))
     for name, wanted, found in pairs:
         if not _same(wanted, found):
             raise _refuse(source, f"metadata {name}", f"{wanted} (controller config)",
                           f"{found} (model)")
+    wanted_place = encode_place_input(expected.place_input)
+    if wanted_place != metadata.place_input:   # both canonical JSON: exact, floats as stored
+        raise _refuse(source, f"metadata {PLACE_KEY}", f"{wanted_place} (controller config)",
+                      f"{metadata.place_input} (model)")
 
 
 def config_hash(training_config: str) -> str:
@@ -225,19 +241,34 @@ def _check_structure(model: onnx.ModelProto, source: str) -> None:
                       " ".join(str(error).split())[:300]) from None
 
 
-def _frames(width: Any, columns: int) -> str:
-    # A width is a frame count in disguise, and the user configured frames: say both.
-    if isinstance(width, int) and width % columns == 0:
-        return f"{width} ({columns} columns x {width // columns} memory frames)"
+def _frames(width: Any, columns: int, place: PlaceInput | None = None) -> str:
+    # A width is a frame count in disguise, and the user configured frames: say both, and
+    # the place cells of the side (controller or model) that declares a place input.
+    cells = 0 if place is None else place.width
+    if isinstance(width, int) and width > cells and (width - cells) % columns == 0:
+        extra = "" if place is None else f" + {cells} place cells ({PLACE_KEY} {place.describe()})"
+        return f"{width} ({columns} columns x {(width - cells) // columns} memory frames{extra})"
     return str(width)
+
+
+def _declared_place(model: onnx.ModelProto) -> PlaceInput | None:
+    """The place input the model's metadata declares, if it parses: only to describe its width
+    (the metadata checks that follow refuse one that does not parse)."""
+    text = next((p.value for p in model.metadata_props if p.key == PLACE_KEY), "")
+    try:
+        return decode_place_input(text)
+    except ValueError:
+        return None
 
 
 def _check_graph_io(model: onnx.ModelProto, expected: ExpectedContract, source: str) -> None:
     initializers = {t.name for t in model.graph.initializer}
     inputs = [i for i in model.graph.input if i.name not in initializers]
+    ours, theirs = expected.place_input, _declared_place(model)
     for role, found, name, width, describe in (
-            ("input", inputs, INPUT_NAME, expected.width, lambda w: _frames(w, expected.columns)),
-            ("output", list(model.graph.output), OUTPUT_NAME, expected.n_actions, str)):
+            ("input", inputs, INPUT_NAME, expected.width,
+             lambda w, place: _frames(w, expected.columns, place)),
+            ("output", list(model.graph.output), OUTPUT_NAME, expected.n_actions, lambda w, _: str(w))):
         if [v.name for v in found] != [name]:
             raise _refuse(source, f"graph {role}s", [name], [v.name for v in found])
         where, tensor_type = f"{role} {name!r}", found[0].type.tensor_type
@@ -248,9 +279,9 @@ def _check_graph_io(model: onnx.ModelProto, expected: ExpectedContract, source: 
                 for d in tensor_type.shape.dim]
         if len(dims) != 2 or isinstance(dims[0], int):
             raise _refuse(source, f"{where} shape", f"[batch, {width}] with a symbolic batch", dims)
-        if dims[1] != width:
-            raise _refuse(source, f"{where} width", f"{describe(width)} (controller config)",
-                          f"{describe(dims[1])} (model)")
+        if dims[1] != width:   # each width told as its side's frames and place cells
+            raise _refuse(source, f"{where} width", f"{describe(width, ours)} (controller config)",
+                          f"{describe(dims[1], theirs)} (model)")
 
 
 def check_model(model: onnx.ModelProto, expected: ExpectedContract,

@@ -32,6 +32,7 @@ from controller.policy.contract import (
     _refuse,
     config_hash,
 )
+from controller.policy.place_input import encode_place_input
 
 
 def build_q_network(weights: Weights, metadata: ModelMetadata | None) -> onnx.ModelProto:
@@ -99,12 +100,15 @@ def build_metadata(weights: Weights, contract: ExpectedContract, *, training_con
                    ir_bearings_deg: tuple[float, ...] = (30.0, 0.0, -30.0),
                    observation_scale: float | None = None) -> ModelMetadata:
     """The metadata that `contract` accepts. Speeds are the caller's (the paper gives
-    none); hash, model id and probe are derived here so they cannot disagree."""
+    none); hash, model id and probe are derived here so they cannot disagree. The probe's
+    place cells are drawn from [0, high) too: a crop's values lie in [0, 1)."""
     scale = 1.0 / contract.depth_range[1] if observation_scale is None else observation_scale
     probe_input, probe_output = compute_probe(weights, rng, high=contract.depth_range[1] * scale)
-    layout = {f.name: getattr(contract, f.name) for f in fields(contract) if f.name != "n_actions"}
+    layout = {f.name: getattr(contract, f.name) for f in fields(contract)
+              if f.name not in ("n_actions", "place_input")}
     return ModelMetadata(
-        format_version=FORMAT_VERSION, ir_bearings_deg=tuple(ir_bearings_deg),
+        format_version=FORMAT_VERSION, place_input=encode_place_input(contract.place_input),
+        ir_bearings_deg=tuple(ir_bearings_deg),
         action_names=tuple(action_names), action_velocities=tuple(action_velocities),
         observation_scale=scale, training_config=training_config,
         training_config_hash=config_hash(training_config), model_id=model_id_for(weights),

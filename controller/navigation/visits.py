@@ -146,8 +146,10 @@ class VisitMemory:
         stamp = max(self._a * now + self._b * driven_m, self._latest)
         return x / self.config.cell_m + self._shift, y / self.config.cell_m + self._shift, stamp
 
-    def visit(self, pose: Pose, now: float, driven_m: float) -> None:
-        """One control step at `pose`: the robot's cell, faded to now, gains 1."""
+    def visit(self, pose: Pose, now: float, driven_m: float) -> float:
+        """One control step at `pose`: the robot's cell, faded to now, gains 1. Returns the cell's
+        faded weight before this visit (0 for ground new to the memory): the visit reward's input
+        (controller/learning/reward.py, visit_bonus)."""
         x, y, stamp = self._cell(pose, now, driven_m)
         if stamp - self._ref > REBASE:
             self._value *= math.exp(self._ref - stamp)   # 0 from -inf: nothing was stored
@@ -158,6 +160,7 @@ class VisitMemory:
         weight = float(self._value[slot]) / scale if self._key[slot] == key else 0.0
         self._key[slot], self._value[slot] = key, (weight + 1.0) * scale
         self._latest = stamp
+        return weight
 
     def crop(self, pose: Pose, now: float, driven_m: float) -> np.ndarray:
         """(cells * cells,) float32 in [0, 1): the faded weights at the centres of a cells x cells

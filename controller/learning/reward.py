@@ -29,6 +29,12 @@ class RewardConfig:
     # paper's reward). Simulation only: the robot keeps no map, so online learning on the robot
     # runs with 0 whatever the model was trained with (docs/reward.md).
     new_cell_reward: float = 0.0
+    # Paid on arriving in a cell of the place memory (controller/navigation/visits.py) by how new it
+    # is to that memory: visit_reward * max(0, 1 - w), w the cell's faded visit weight before this
+    # step's visit (0 for ground the memory has not seen). Markov for a policy fed the memory's
+    # crop, whose centre shows w; computed from odometry, so the robot's learner pays it too
+    # (docs/reward.md, "Paying for new ground"). 0: none. Needs a model with a place input.
+    visit_reward: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("obstacle_penalty", "collision_penalty", "turn_penalty"):
@@ -43,6 +49,8 @@ class RewardConfig:
             )
         if not (np.isfinite(self.new_cell_reward) and self.new_cell_reward >= 0):
             raise ValueError(f"RewardConfig.new_cell_reward = {self.new_cell_reward!r}: expected a finite number >= 0")
+        if not (np.isfinite(self.visit_reward) and self.visit_reward >= 0):
+            raise ValueError(f"RewardConfig.visit_reward = {self.visit_reward!r}: expected a finite number >= 0")
         c = self.proximity_columns
         if not (isinstance(c, tuple) and len(c) == 2 and all(isinstance(v, int) and not isinstance(v, bool) for v in c)
                 and 0 <= c[0] < c[1]):
@@ -55,8 +63,9 @@ class RewardConfig:
 
 def trained_reward(training_config: str) -> RewardConfig:
     """The reward a model was trained with, from its metadata's training config (JSON), for
-    learning on the robot: where "closer than 0.5 m" looks. new_cell_reward is left out (the
-    robot keeps no map); a config from before these fields, or without them, is the default."""
+    learning on the robot: where "closer than 0.5 m" looks, and the visit reward (the robot
+    keeps the place memory it is computed from). new_cell_reward is left out (it needs the
+    true map); a config from before these fields, or without them, is the default."""
     try:
         raw = json.loads(training_config)
     except ValueError:
@@ -66,10 +75,11 @@ def trained_reward(training_config: str) -> RewardConfig:
     columns = raw.get("proximity_columns", [0, 80])
     try:
         return RewardConfig(proximity_columns=(int(columns[0]), int(columns[1])),
-                            side_distance=float(raw.get("side_distance", 0.0)))
+                            side_distance=float(raw.get("side_distance", 0.0)),
+                            visit_reward=float(raw.get("visit_reward", 0.0)))
     except (TypeError, ValueError, IndexError, KeyError) as err:
         raise ValueError(f"the model's training config: proximity_columns = {columns!r}, side_distance = "
-                         f"{raw.get('side_distance')!r}: {err}") from None
+                         f"{raw.get('side_distance')!r}, visit_reward = {raw.get('visit_reward')!r}: {err}") from None
 
 
 def nearest_obstacle(ranges: np.ndarray, cfg: RewardConfig) -> float:
@@ -87,12 +97,22 @@ def nearest_obstacle(ranges: np.ndarray, cfg: RewardConfig) -> float:
     return nearest
 
 
-def reward(action: int, nearest: float, collision: bool, cfg: RewardConfig, new_cells: int = 0) -> float:
+def visit_bonus(weight_before: float | None, cfg: RewardConfig) -> float:
+    """The visit reward for arriving in a cell whose faded weight was `weight_before` (None: no
+    place memory this step, e.g. odometry lost: no bonus)."""
+    if weight_before is None or cfg.visit_reward == 0.0:
+        return 0.0
+    return cfg.visit_reward * max(0.0, 1.0 - float(weight_before))
+
+
+def reward(action: int, nearest: float, collision: bool, cfg: RewardConfig, new_cells: int = 0,
+           visit_weight: float | None = None) -> float:
     """Reward for taking `action` and arriving where the nearest fused range is `nearest` m,
-    the footprint touching `new_cells` map cells for the first time (a contact earns none)."""
+    the footprint touching `new_cells` map cells for the first time, in a place-memory cell of
+    weight `visit_weight` before this visit (a contact earns neither novelty)."""
     if collision:
         return cfg.collision_penalty
-    novelty = cfg.new_cell_reward * new_cells
+    novelty = cfg.new_cell_reward * new_cells + visit_bonus(visit_weight, cfg)
     if nearest < cfg.obstacle_distance:
         return cfg.obstacle_penalty + novelty
     if action == FORWARD:

@@ -4,6 +4,9 @@ Each perception vector is stored once, not once per stacked state: a state of n 
 is rebuilt on sampling from the frames before it in the same episode, with the first
 frame repeated where the episode is younger than n (as `StateStack.reset` fills it).
 10,000 transitions of 80 float32 frames take 3.2 MB, not 16 MB for stacks of five.
+A model with a place input (controller/policy/place_input.py) is fed `extra_width` more values
+after the stack, one vector per step: each frame is stored with its own, and a state is the
+stack of frames then the extra of its newest frame (9 x 9 visits: 3.2 MB more per 10,000).
 Used by training and by the robot's online learner alike.
 """
 
@@ -17,10 +20,10 @@ from controller.perception.stack import stack_frames
 
 
 class Batch(NamedTuple):
-    states: np.ndarray       # [batch, frames * columns] float32
+    states: np.ndarray       # [batch, frames * columns + extra_width] float32
     actions: np.ndarray      # [batch] int64
     rewards: np.ndarray      # [batch] float32
-    next_states: np.ndarray  # [batch, frames * columns] float32
+    next_states: np.ndarray  # [batch, frames * columns + extra_width] float32
     terminated: np.ndarray   # [batch] float32: 1 where the episode ended in a terminal state (no bootstrap)
     # n-step samples: gamma^k (0 after a terminal) for the k steps the return spans; None for
     # one-step samples, whose discount is gamma * (1 - terminated).
@@ -36,13 +39,17 @@ class FrameReplay:
     the action taken from the newest frame and the frame it led to.
     """
 
-    def __init__(self, capacity: int, memory_frames: int, columns: int = 80) -> None:
+    def __init__(self, capacity: int, memory_frames: int, columns: int = 80, extra_width: int = 0) -> None:
         if not isinstance(capacity, int) or capacity < 2:
             raise ValueError(f"replay capacity = {capacity!r}: expected an integer >= 2")
+        if not isinstance(extra_width, int) or isinstance(extra_width, bool) or extra_width < 0:
+            raise ValueError(f"replay extra_width = {extra_width!r}: expected an integer >= 0")
         self.capacity = capacity
         self.frames_per_state = stack_frames(memory_frames)
         self.columns = columns
+        self.extra_width = extra_width
         self.frames = np.zeros((capacity, columns), dtype=np.float32)
+        self.extras = np.zeros((capacity, extra_width), dtype=np.float32)
         self.actions = np.zeros(capacity, dtype=np.int64)
         self.rewards = np.zeros(capacity, dtype=np.float32)
         self.terminated = np.zeros(capacity, dtype=bool)
@@ -54,22 +61,34 @@ class FrameReplay:
         """Transitions available to sample."""
         return max(0, min(self.next_index, self.capacity) - 1)
 
-    def start_episode(self, frame: np.ndarray) -> None:
+    def start_episode(self, frame: np.ndarray, extra: np.ndarray | None = None) -> None:
+        self._check_extra(extra)
         self._episode_first = self.next_index
-        self._write(frame)
+        self._write(frame, extra)
 
-    def add(self, action: int, reward: float, next_frame: np.ndarray, terminated: bool) -> None:
+    def add(self, action: int, reward: float, next_frame: np.ndarray, terminated: bool,
+            next_extra: np.ndarray | None = None) -> None:
         if self._episode_first < 0:
             raise RuntimeError("add() before start_episode()")
+        self._check_extra(next_extra)
         slot = (self.next_index - 1) % self.capacity
         self.actions[slot] = action
         self.rewards[slot] = reward
         self.terminated[slot] = terminated
-        self._write(next_frame)
+        self._write(next_frame, next_extra)
 
-    def _write(self, frame: np.ndarray) -> None:
+    def _check_extra(self, extra: np.ndarray | None) -> None:
+        found = None if extra is None else np.shape(extra)
+        if (self.extra_width == 0 and extra is not None) or \
+                (self.extra_width > 0 and found != (self.extra_width,)):
+            want = "none" if self.extra_width == 0 else f"shape ({self.extra_width},)"
+            raise ValueError(f"replay extra: expected {want} (the place input's width), found {found}")
+
+    def _write(self, frame: np.ndarray, extra: np.ndarray | None) -> None:
         slot = self.next_index % self.capacity
         self.frames[slot] = frame
+        if extra is not None:
+            self.extras[slot] = extra
         self.episode_start[slot] = self._episode_first
         self.next_index += 1
 
@@ -85,7 +104,10 @@ class FrameReplay:
         first = np.maximum(self.episode_start[g % self.capacity], oldest)
         idx = g[:, None] - (n - 1) + np.arange(n)[None, :]
         idx = np.maximum(idx, first[:, None])
-        return self.frames[idx % self.capacity].reshape(len(g), n * self.columns)
+        stacks = self.frames[idx % self.capacity].reshape(len(g), n * self.columns)
+        if self.extra_width == 0:
+            return stacks
+        return np.concatenate([stacks, self.extras[g % self.capacity]], axis=1)
 
     def sample(self, batch_size: int, rng: np.random.Generator, n_step: int = 1, gamma: float | None = None) -> Batch:
         """Uniform transitions. With n_step > 1 each reward is the discounted sum of up to n
@@ -129,10 +151,14 @@ class FrameReplay:
     # -- checkpointing: plain arrays, loaded with allow_pickle=False --------------------
 
     def get_state(self) -> dict[str, np.ndarray]:
-        return {"frames": self.frames.copy(), "actions": self.actions.copy(), "rewards": self.rewards.copy(),
-                "terminated": self.terminated.copy(), "episode_start": self.episode_start.copy(),
-                "counters": np.array([self.next_index, self._episode_first, self.capacity,
-                                      self.frames_per_state, self.columns], dtype=np.int64)}
+        """Plain arrays; "extras" only with an extra width, so a frames-only replay saves as before."""
+        state = {"frames": self.frames.copy(), "actions": self.actions.copy(), "rewards": self.rewards.copy(),
+                 "terminated": self.terminated.copy(), "episode_start": self.episode_start.copy(),
+                 "counters": np.array([self.next_index, self._episode_first, self.capacity,
+                                       self.frames_per_state, self.columns], dtype=np.int64)}
+        if self.extra_width:
+            state["extras"] = self.extras.copy()
+        return state
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
         counters = np.asarray(state["counters"], dtype=np.int64)
@@ -142,9 +168,16 @@ class FrameReplay:
                 f"saved replay of capacity {capacity}, {frames} frames x {columns} columns: expected "
                 f"{self.capacity}, {self.frames_per_state} x {self.columns}"
             )
+        extras = state.get("extras")
+        found = 0 if extras is None else (np.shape(extras)[1] if np.ndim(extras) == 2 else -1)
+        if found != self.extra_width or (extras is not None and np.shape(extras)[0] != self.capacity):
+            raise ValueError(f"saved replay with a place input {found} wide: expected {self.extra_width} "
+                             "(0: none), as this model's")
         self.frames[:] = state["frames"]
         self.actions[:] = state["actions"]
         self.rewards[:] = state["rewards"]
         self.terminated[:] = state["terminated"]
         self.episode_start[:] = state["episode_start"]
+        if extras is not None:
+            self.extras[:] = extras
         self.next_index, self._episode_first = int(counters[0]), int(counters[1])

@@ -20,6 +20,7 @@ from controller.perception.fusion import PerceptionConfig
 from controller.perception.kalman import ColumnFilterConfig, RangeFilterConfig
 from controller.perception.stack import MEMORY_SIZES
 from controller.policy.contract import ExpectedContract
+from controller.policy.place_input import PlaceInput
 from controller.safety.near_field import NearFieldConfig
 from controller.safety.shield import ShieldConfig
 
@@ -54,6 +55,9 @@ def range_text(low: float, high: float, above: bool) -> str:
 @dataclass(frozen=True)
 class ControllerConfig:
     memory_frames: int = 5
+    # What the model is fed after the stack (controller/policy/place_input.py): None for frames
+    # only, the paper's; a model declaring another is refused. The node takes it from the model.
+    place_input: PlaceInput | None = None
     control_rate_hz: float = 5.0
     learning: bool = False
     epsilon: float | None = None          # None: the paper's schedule while learning, 0 when deployed
@@ -148,6 +152,8 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         if self.memory_frames not in MEMORY_SIZES or isinstance(self.memory_frames, bool):
             raise ControllerConfigError(f"memory_frames = {self.memory_frames!r}: expected one of {MEMORY_SIZES}")
+        if self.place_input is not None and not isinstance(self.place_input, PlaceInput):
+            raise ControllerConfigError(f"place_input = {self.place_input!r}: expected None or a PlaceInput")
         _positive(self, "control_rate_hz", "safety_stop_distance", "linear_speed", "angular_speed",
                   "sensor_timeout_s", "battery_timeout_s", "future_tolerance_s", "backoff_s",
                   "backoff_speed", "dock_speed", "dock_turn_gain", "dock_staging_distance", "dock_contact_timeout_s",
@@ -254,7 +260,7 @@ class ControllerConfig:
         return ExpectedContract(
             memory_frames=self.memory_frames, columns=p.columns, band_rows=p.band_rows,
             depth_range=(p.min_range, p.max_range), ir_sections=p.ir_sections, ir_threshold=p.ir_threshold,
-            control_period_s=self.control_period_s,
+            control_period_s=self.control_period_s, place_input=self.place_input,
         )
 
     def action_velocities(self) -> tuple[tuple[float, float], ...]:

@@ -12,10 +12,12 @@ import math
 from dataclasses import asdict, dataclass, fields
 
 from controller import validation
+from controller.core.config import ControllerConfig
 from controller.errors import UserInputError
 from controller.learning.reward import RewardConfig
 from controller.perception.fusion import PerceptionConfig
 from controller.perception.stack import MEMORY_SIZES
+from controller.policy.place_input import MAX_PLACE_CELLS, PlaceInput
 from hil_sim.world.env import ALL_FAMILIES
 
 
@@ -48,6 +50,12 @@ class TrainConfig:
     proximity_columns: tuple[int, ...] = (0, 80)
     side_distance: float = 0.0             # and outside them, closer than this is penalised (0: never)
     new_cell_reward: float = 0.0           # per 0.25 m cell first visited in the episode (0: the paper's reward)
+    # Place memory (issue 16): a place_cells x place_cells crop of the visit memory fed after the
+    # stack (0: frames only, the paper's), kept from odometry drifted by odom_drift x Kobuki's
+    # (hil_sim/world/odometry.py); visit_reward pays for cells new to that memory (docs/reward.md).
+    place_cells: int = 0
+    visit_reward: float = 0.0
+    odom_drift: float = 1.0
     grad_clip: float = 10.0
     # the world
     families: tuple[str, ...] = ALL_FAMILIES
@@ -90,6 +98,17 @@ class TrainConfig:
             fail("side_distance", f"metres in [0, {RewardConfig().obstacle_distance}]")
         if not (math.isfinite(self.new_cell_reward) and self.new_cell_reward >= 0.0):
             fail("new_cell_reward", "a finite reward >= 0 per newly visited cell")
+        cells = self.place_cells
+        if not isinstance(cells, int) or isinstance(cells, bool) or not (
+                cells == 0 or (cells % 2 == 1 and 1 <= cells <= MAX_PLACE_CELLS)):
+            fail("place_cells", f"0 (no place input) or an odd number of cells in [1, {MAX_PLACE_CELLS}]")
+        if not (math.isfinite(self.visit_reward) and self.visit_reward >= 0.0):
+            fail("visit_reward", "a finite reward >= 0 per newly visited place cell")
+        if self.visit_reward > 0.0 and cells == 0:
+            fail("visit_reward", "0 without a place input (place_cells 0): a reward for new ground the policy "
+                 "cannot see is not Markov (docs/reward.md)")
+        if not (math.isfinite(self.odom_drift) and 0.0 <= self.odom_drift <= 100.0):
+            fail("odom_drift", "a factor in [0, 100] of the Kobuki-class drift model")
         if not self.families or any(f not in ALL_FAMILIES for f in self.families):
             fail("families", f"a non-empty subset of {list(ALL_FAMILIES)}")
 
@@ -97,7 +116,17 @@ class TrainConfig:
     def reward(self) -> RewardConfig:
         return RewardConfig(proximity_columns=(int(self.proximity_columns[0]), int(self.proximity_columns[1])),
                             side_distance=float(self.side_distance),
-                            new_cell_reward=float(self.new_cell_reward))
+                            new_cell_reward=float(self.new_cell_reward),
+                            visit_reward=float(self.visit_reward))
+
+    @property
+    def place_input(self) -> PlaceInput | None:
+        """The place input the model is trained with (VisitConfig's defaults but the crop's size)."""
+        return PlaceInput(cells=self.place_cells) if self.place_cells else None
+
+    def controller_config(self) -> ControllerConfig:
+        """The controller this model is trained for: its memory size and place input."""
+        return ControllerConfig(memory_frames=self.memory_frames, place_input=self.place_input)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)

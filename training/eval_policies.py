@@ -16,6 +16,7 @@ import numpy as np
 from controller.core.config import ControllerConfig
 from controller.policy.hand_rules import CoverageArbiter, WallFollower
 from controller.policy.onnx_policy import QPolicy
+from controller.policy.place_input import PlaceInput
 from controller.policy.reactive import ReactiveConfig, ReactivePolicy
 from hil_sim.world.env import ALL_FAMILIES, EnvConfig, ExplorationEnv
 from hil_sim.world.maps import HELDOUT_SEEDS
@@ -31,6 +32,7 @@ class Candidate:
     commit_turns: bool = False   # drive it through the controller's turn commitment
     kind: str = "learned"        # "random", "hand rule" (the ratio's best), "ceiling" (sim-only)
     shield_modes: tuple[bool, ...] = (False, True)   # run without the shield, then behind it
+    place_input: PlaceInput | None = None   # a model's declared place input, fed from drifted odometry
 
 
 def random_candidate(seed: int) -> Candidate:
@@ -86,12 +88,13 @@ def onnx_candidate(path: Path, commit_turns: bool = True) -> Candidate:
     """As the controller drives it: with the turn commitment (ControllerConfig's default),
     or without it, the bare greedy policy."""
     probe = QPolicy.load(path, _contract_for(path))
-    memory = probe.metadata.memory_frames
+    memory, place = probe.metadata.memory_frames, probe.metadata.place
 
     def make() -> Policy:
         return lambda pipeline: int(np.argmax(probe.q_values(pipeline.state)))
-    suffix = "" if commit_turns else ", no commitment"
-    return Candidate(f"{path.stem} (memory {memory}{suffix})", memory, make, commit_turns)
+    suffix = ("" if place is None else f", place {place.cells}x{place.cells}") + \
+        ("" if commit_turns else ", no commitment")
+    return Candidate(f"{path.stem} (memory {memory}{suffix})", memory, make, commit_turns, place_input=place)
 
 
 def _contract_for(path: Path):
@@ -100,9 +103,10 @@ def _contract_for(path: Path):
     from controller.errors import UserInputError
     from controller.policy.contract import ModelError, declared_metadata
 
-    memory = declared_metadata(path).memory_frames
+    declared = declared_metadata(path)
+    memory = declared.memory_frames
     try:
-        return ControllerConfig(memory_frames=memory).expected_contract()
+        return ControllerConfig(memory_frames=memory, place_input=declared.place).expected_contract()
     except UserInputError as error:
         raise ModelError(f"{path}: metadata memory_frames {memory}: no controller config takes it ({error})") from None
 
@@ -115,7 +119,8 @@ def evaluate(candidates: list[Candidate], episodes: int, steps: int, families: t
     try:
         for candidate in candidates:
             pipeline = ObservationPipeline(candidate.memory_frames,
-                                           ControllerConfig(memory_frames=candidate.memory_frames),
+                                           ControllerConfig(memory_frames=candidate.memory_frames,
+                                                            place_input=candidate.place_input),
                                            env.config.world.ir.max_range)
             for use_shield in candidate.shield_modes:
                 results = []

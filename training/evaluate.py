@@ -26,6 +26,7 @@ from controller.safety.shield import shield_perceived
 from hil_sim.world.config import CameraConfig
 from hil_sim.world.env import EnvConfig, ExplorationEnv
 from hil_sim.world.maps import HELDOUT_SEEDS
+from hil_sim.world.odometry import OdomDriftConfig
 from hil_sim.world.paths import PATH_MARGIN_M, FreeSpace, Rooms
 from training.pipeline import ObservationPipeline
 
@@ -116,7 +117,7 @@ def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Poli
                 map_seed: int, family: str, steps: int, use_shield: bool,
                 commit_turns: bool = False) -> EpisodeResult:
     obs, info = env.reset(seed=seed, options={"family": family, "map_seed": map_seed})
-    pipeline.reset(obs)
+    pipeline.reset(obs, info["pose"], seed)
     config = pipeline.controller
     shield_cfg, velocities, dt = config.shield_config(), config.action_velocities(), config.control_period_s
     near = NearField(config.near_field_config())     # the controller's shield remembers as Controller.step does
@@ -144,7 +145,7 @@ def run_episode(env: ExplorationEnv, pipeline: ObservationPipeline, policy: Poli
         driven = action
         if isinstance(policy, Driven):
             policy.driven(action)
-        pipeline.step(obs)
+        pipeline.step(obs, info["pose"])
         reward_sum += reward
         turning = 0 if action == FORWARD else turning + 1
         stuck += int(turning > STUCK_TURNS)
@@ -171,7 +172,8 @@ def evaluate_greedy(q: torch.nn.Module, config, episodes: int, steps: int) -> li
     """The greedy policy with and without the shield on the first held-out maps, one per family in turn."""
     env = ExplorationEnv(EnvConfig(families=config.families, map_seeds=HELDOUT_SEEDS,
                                    max_episode_steps=steps))
-    pipeline = ObservationPipeline(config.memory_frames, _controller(config), env.config.world.ir.max_range)
+    pipeline = ObservationPipeline(config.memory_frames, config.controller_config(), env.config.world.ir.max_range,
+                                   OdomDriftConfig(scale=config.odom_drift))
     rows = []
     try:
         for k in range(episodes):
@@ -186,8 +188,3 @@ def evaluate_greedy(q: torch.nn.Module, config, episodes: int, steps: int) -> li
         env.close()
     return rows
 
-
-def _controller(config):
-    from controller.core.config import ControllerConfig
-
-    return ControllerConfig(memory_frames=config.memory_frames)

@@ -2,7 +2,8 @@
 
 Opset 17, dynamic batch, input `state`, output `q_values`, the metadata of docs/design.md §6 with
 a probe, `onnx.checker` clean, and torch against onnxruntime within 1e-5 on random and
-on recorded states (drawn from the run's own replay) before the file is written.
+on recorded states (drawn from the run's own replay) before the file is written. A model trained
+with a place input declares it (mmqn.place_input), and its state is that much wider.
 """
 
 from __future__ import annotations
@@ -15,7 +16,6 @@ import onnx
 import onnxruntime as ort
 import torch
 
-from controller.core.config import ControllerConfig
 from controller.errors import UserInputError
 from controller.learning.replay import FrameReplay
 from controller.policy.contract import INPUT_NAME, OUTPUT_NAME
@@ -41,11 +41,13 @@ class ExportReport:
 def load_run(run_dir: Path) -> tuple[TrainConfig, QNetwork, FrameReplay]:
     weights, _, replay_state, state = load_checkpoint(Path(run_dir) / "checkpoint")
     config = TrainConfig.from_json(state["config"])
-    controller = ControllerConfig(memory_frames=config.memory_frames)
+    controller = config.controller_config()
     width = controller.expected_contract().width
     q = QNetwork(width, config.hidden)
     q.load_state_dict({k: torch.from_numpy(v) for k, v in under_prefix(weights, "q.").items()})
-    replay = FrameReplay(config.replay_size, config.memory_frames, controller.perception.columns)
+    place = config.place_input
+    replay = FrameReplay(config.replay_size, config.memory_frames, controller.perception.columns,
+                         0 if place is None else place.width)
     replay.set_state(replay_state)
     return config, q.eval(), replay
 
@@ -64,7 +66,7 @@ def export(run_dir: Path, out: Path, seed: int = 0) -> ExportReport:
     if not out.parent.is_dir():
         raise UserInputError(f"--out {out}: the directory {out.parent} does not exist")
     config, q, replay = load_run(run_dir)
-    controller = ControllerConfig(memory_frames=config.memory_frames)
+    controller = config.controller_config()
     contract = controller.expected_contract()
     weights = q.numpy_weights()
     rng = np.random.default_rng(seed)

@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from controller.core.config import ControllerConfig
 from controller.learning.replay import FrameReplay
-from controller.perception.stack import stack_frames
+from controller.learning.reward import visit_bonus
 from controller.policy.onnx_policy import EpsilonSchedule, commit_turn, epsilon_greedy
 from controller.state_keys import under_prefix, with_prefix
 from hil_sim.world.env import EnvConfig, ExplorationEnv
 from hil_sim.world.maps import TRAIN_SEEDS
+from hil_sim.world.odometry import OdomDriftConfig
 from hil_sim.world.vector import vector_env
 from training.checkpoint import load_checkpoint, restore_rng, rng_state, save_checkpoint
 from training.config import TrainConfig
@@ -73,21 +73,24 @@ class Trainer:
     def __init__(self, config: TrainConfig, run_dir: Path) -> None:
         self.config = config
         self.run_dir = Path(run_dir)
-        self.controller = ControllerConfig(memory_frames=config.memory_frames)
-        width = stack_frames(config.memory_frames) * self.controller.perception.columns
+        self.controller = config.controller_config()
+        width = self.controller.expected_contract().width
+        place = config.place_input
         torch.manual_seed(config.seed)
         self.q = QNetwork(width, config.hidden)
         self.target = QNetwork(width, config.hidden)
         self.target.load_state_dict(self.q.state_dict())
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.learning_rate)
-        self.replay = FrameReplay(config.replay_size, config.memory_frames, self.controller.perception.columns)
+        self.replay = FrameReplay(config.replay_size, config.memory_frames, self.controller.perception.columns,
+                                  0 if place is None else place.width)
         self.rng = np.random.default_rng(config.seed)
         self.schedule = EpsilonSchedule(config.epsilon_start, config.epsilon_end, config.epsilon_anneal_steps)
         self.step = 0
         self.episode = 0
         self.driven: int | None = None   # the action driven last step (None at an episode's start)
         self.pipeline = ObservationPipeline(config.memory_frames, self.controller,
-                                            env_config(config).world.ir.max_range)
+                                            env_config(config).world.ir.max_range,
+                                            OdomDriftConfig(scale=config.odom_drift))
 
     # -- checkpoint ---------------------------------------------------------------------
 
@@ -146,9 +149,8 @@ class Trainer:
         stop = StopRequest.install()
         bar = tqdm(total=cfg.total_steps, initial=self.step, disable=not progress, unit="step", smoothing=0.05)
         try:
-            obs, _ = envs.reset(seed=cfg.seed + self.step)
-            self.replay.start_episode(self.pipeline.reset(_first(obs)) * self.pipeline.scale)
-            self.driven = None
+            obs, info = envs.reset(seed=cfg.seed + self.step)
+            self._start_episode(_first(obs), _env0(info, "pose")["pose"])
             ep_reward, ep_len, loss, last_reward = 0.0, 0, float("nan"), float("nan")
             while self.step < cfg.total_steps and not stop.requested:
                 epsilon = self.schedule.value(self.step)
@@ -164,9 +166,13 @@ class Trainer:
                     self.target.load_state_dict(self.q.state_dict())
                 done = bool(terminated[0] or truncated[0])
                 final_obs = _unbatch(info["final_obs"]) if done else _first(obs)
-                frame = self.pipeline.step(final_obs) * self.pipeline.scale
-                self.replay.add(action, float(reward[0]), frame, bool(terminated[0]))
-                ep_reward += float(reward[0])
+                step_info = _unbatch(info["final_info"]) if done else _env0(info, "pose", "in_contact")
+                frame = self.pipeline.step(final_obs, step_info["pose"]) * self.pipeline.scale
+                r = float(reward[0])
+                if not bool(np.asarray(step_info["in_contact"]).reshape(-1)[0]):   # a contact earns no novelty
+                    r += visit_bonus(self.pipeline.visit_weight, cfg.reward)
+                self.replay.add(action, r, frame, bool(terminated[0]), self.pipeline.place)
+                ep_reward += r
                 ep_len += 1
                 if done:
                     final = _unbatch(info["final_info"])
@@ -179,8 +185,7 @@ class Trainer:
                     last_reward = ep_reward
                     self.episode += 1
                     ep_reward, ep_len = 0.0, 0
-                    self.replay.start_episode(self.pipeline.reset(_first(obs)) * self.pipeline.scale)
-                    self.driven = None
+                    self._start_episode(_first(obs), _env0(info, "pose")["pose"])
                 bar.update(1)
                 if self.step % cfg.log_every == 0:
                     bar.set_postfix(progress_postfix(last_reward, loss, epsilon))
@@ -198,6 +203,14 @@ class Trainer:
         self.save()
         interrupted = interrupted or stop.requested
         return TrainResult(self.step, time.perf_counter() - t0, self.run_dir, interrupted, start_step)
+
+    def _start_episode(self, obs: dict[str, np.ndarray], pose: np.ndarray) -> None:
+        """A new episode's first observation into the pipeline and the replay. With a place input
+        its odometry's drift is drawn from the trainer's generator (seeded, checkpointed)."""
+        seed = int(self.rng.integers(2**63)) if self.config.place_input is not None else 0
+        frame = self.pipeline.reset(obs, pose, seed) * self.pipeline.scale
+        self.replay.start_episode(frame, self.pipeline.place)
+        self.driven = None
 
     def _evaluate(self) -> None:
         rows = evaluate_greedy(self.q, self.config, episodes=self.config.eval_episodes, steps=self.config.eval_steps)
@@ -267,6 +280,11 @@ class StopRequest:
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
             self._previous = None
+
+
+def _env0(info: dict, *keys: str) -> dict[str, np.ndarray]:
+    """Env 0's entries `keys` of a vector env's batched info."""
+    return {k: np.asarray(info[k])[0] for k in keys}
 
 
 def _first(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

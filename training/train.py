@@ -73,6 +73,10 @@ class Trainer:
     def __init__(self, config: TrainConfig, run_dir: Path) -> None:
         self.config = config
         self.run_dir = Path(run_dir)
+        # One intra-op thread: the env worker has the other core, a 512-256 MLP at batch 32 gains
+        # nothing from more, and on a busy machine torch's spinning OpenMP threads made an update
+        # 25x slower (7 ms with one thread, 180 ms with two, measured beside two busy processes).
+        torch.set_num_threads(1)
         self.controller = config.controller_config()
         width = self.controller.expected_contract().width
         place = config.place_input

@@ -29,6 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "--maps-per-family maps of each family for --steps steps each (default 3600): "
                              "contacts per 1,000 steps, repeats at one place, the worst map")
     parser.add_argument("--maps-per-family", type=int, default=4, help="with --long-run: held-out maps per family")
+    parser.add_argument("--first-map-seed", type=int, default=None,
+                        help="the first held-out map seed (default 10000, the evaluation's); choose models on "
+                             "others, e.g. 10040 (validation maps: neither the evaluation's nor the tests')")
+    parser.add_argument("--no-baselines", action="store_true",
+                        help="only the models given (no random, hand rules or ceiling: no ratios)")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -45,10 +50,13 @@ def main(args: argparse.Namespace) -> int:
                                  f"found {'none' if not path.exists() else 'another kind of file'}")
     if args.out is not None:
         check_output_file(args.out, "--out", args.force)
+    map_seeds = _map_seeds(args.first_map_seed, args.episodes)
+    if args.no_baselines and not (args.models or args.sb3):
+        raise UserInputError("--no-baselines with no model: expected ONNX models or --sb3 models to evaluate")
     from training.eval_policies import baseline_candidates, evaluate, onnx_candidate
 
     families = _families(args.families)
-    candidates = baseline_candidates()
+    candidates = [] if args.no_baselines else baseline_candidates()
     for path in args.models:   # as deployed (turn commitment on), then the bare greedy policy
         candidates += [onnx_candidate(path), onnx_candidate(path, commit_turns=False)]
     if args.sb3:
@@ -56,7 +64,7 @@ def main(args: argparse.Namespace) -> int:
 
         for path in args.sb3:
             candidates += [sb3_candidate(path, args.sb3_memory), sb3_candidate(path, args.sb3_memory, False)]
-    rows = evaluate(candidates, args.episodes, args.steps, families)
+    rows = evaluate(candidates, args.episodes, args.steps, families, map_seeds=map_seeds)
     print_table(rows)
     if args.out:
         write_atomic(args.out, json.dumps(rows, indent=1) + "\n")
@@ -87,6 +95,19 @@ def print_table(rows: list[dict]) -> None:
     print(f"coverage: footprint share of the reachable floor at the end; contacts (coll/1000) per 1,000 steps; "
           f"{multi} of {rows[0]['episodes'] if rows else 0} maps have more than one room. The frontier ceiling "
           f"is sim-only: it plans with the true pose")
+
+
+def _map_seeds(first: int | None, episodes: int) -> range:
+    """The held-out seeds from --first-map-seed, one per episode; never a training map's."""
+    from hil_sim.world.maps import HELDOUT_SEEDS
+
+    if first is None:
+        return HELDOUT_SEEDS
+    last = HELDOUT_SEEDS.stop - episodes
+    if not HELDOUT_SEEDS.start <= first <= last:
+        raise UserInputError(f"--first-map-seed {first}: expected a held-out seed in [{HELDOUT_SEEDS.start}, "
+                             f"{last}] (training maps are never evaluated; {episodes} episodes from it)")
+    return range(first, HELDOUT_SEEDS.stop)
 
 
 def _families(given: list[str] | None) -> tuple[str, ...]:

@@ -26,6 +26,7 @@ from controller.policy.onnx_policy import (
     commit_turn,
     epsilon_greedy,
 )
+from controller.policy.place_input import PlaceInput
 from tests.model_helpers import (
     PAPER,
     TRAINING_CONFIG,
@@ -57,6 +58,35 @@ def tiny_file(tmp_path_factory):
 
 def states(width: int, batch: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).uniform(0.0, 1.0, (batch, width)).astype(np.float32)
+
+
+# --- the control step's path, with and without a place input ------------------------------
+
+def test_the_step_path_appends_the_place_input_unscaled_after_the_scaled_stack(tmp_path):
+    contract = ExpectedContract(place_input=PlaceInput(cells=5))
+    model, metadata, weights = make_model(contract)
+    save_model(model, tmp_path / "placed.onnx")
+    policy = QPolicy.load(tmp_path / "placed.onnx", contract)
+    assert (policy.width, policy.place_width) == (425, 25)
+    stack, place = states(400, 1, 3)[0] * 5.0, states(25, 1, 4)[0]   # metres; a crop in [0, 1)
+    scale = np.float32(0.2)
+    fed = np.concatenate([stack * scale, place])
+    got = policy.scaled_q_values(stack, scale, place)
+    np.testing.assert_allclose(got, numpy_forward(weights, fed[None])[0], rtol=1e-5, atol=1e-6)
+    assert np.array_equal(got, policy.q_values(fed))
+    for bad_stack, bad_place in ((stack[:-1], place), (stack, place[:-1]), (fed, place)):
+        with pytest.raises(ValueError, match="expected \\[400\\] and \\[25\\]"):
+            policy.scaled_q_values(bad_stack, scale, bad_place)
+
+
+def test_a_frames_only_model_refuses_a_place_input(tiny_file):
+    path, _, _ = tiny_file
+    policy = QPolicy.load(path, ExpectedContract(memory_frames=0))
+    x = states(80, 1)[0]
+    assert policy.place_width == 0
+    assert np.array_equal(policy.scaled_q_values(x, np.float32(1.0)), policy.q_values(x))
+    with pytest.raises(ValueError, match="place shapes"):
+        policy.scaled_q_values(x[:-1], np.float32(1.0), np.zeros(1, np.float32))
 
 
 # --- q_values -------------------------------------------------------------------------

@@ -115,6 +115,8 @@ class QPolicy:
         self.metadata = metadata
         self.model_id = metadata.model_id
         self.width = metadata.probe_input.shape[1]
+        place = metadata.place
+        self.place_width = 0 if place is None else place.width   # values after the stack (place_input.py)
         self.source = source
         # The control loop's batch-1 path: input and output bound once to buffers of ours
         # (onnxruntime reads and writes them in place), which saves the per-call argument
@@ -151,9 +153,13 @@ class QPolicy:
         logger = logger or logging.getLogger(__name__)
         session, provider = create_session(model.SerializeToString(), config, source, logger)
         policy = cls(session, provider, metadata, source)
-        # Both inference paths: the batch one, and the bound batch-1 one the control step uses.
+        # Both inference paths: the batch one, and the bound batch-1 one the control step uses
+        # (with a place input, as the step feeds it: the stack, then the place values).
+        n, one = policy.width - policy.place_width, np.float32(1.0)
         got = np.concatenate([policy.q_values(metadata.probe_input)]
-                             + [policy.scaled_q_values(row, np.float32(1.0))[None] for row in metadata.probe_input])
+                             + [(policy.scaled_q_values(row, one) if policy.place_width == 0
+                                 else policy.scaled_q_values(row[:n], one, row[n:]))[None]
+                                for row in metadata.probe_input])
         expected = np.concatenate([metadata.probe_output, metadata.probe_output])
         diff = float(np.max(np.abs(got - expected))) if np.all(np.isfinite(got)) else float("inf")
         if not diff <= PROBE_TOLERANCE:
@@ -163,13 +169,27 @@ class QPolicy:
                 "from the policy's providers")
         return policy
 
-    def scaled_q_values(self, state: np.ndarray, scale: np.float32) -> np.ndarray:
+    def scaled_q_values(self, state: np.ndarray, scale: np.float32,
+                        place: np.ndarray | None = None) -> np.ndarray:
         """One state [width] of unscaled metres -> its [n_actions] Q-values (a new array):
-        the control step's path, the same network as q_values(state * scale)."""
-        if state.shape != (self.width,):
-            raise ValueError(f"state shape: expected [{self.width}] ({self.source}), found {list(state.shape)}")
+        the control step's path, the same network as q_values(state * scale). With `place`, the
+        place input [place_width] of a model that declares one (controller/policy/place_input.py):
+        `state` is then the stack alone, [width - place_width], and the network is fed
+        concat(state * scale, place), the place values unscaled (a crop is already in [0, 1))."""
+        if place is None:
+            if state.shape != (self.width,):
+                raise ValueError(f"state shape: expected [{self.width}] ({self.source}), found {list(state.shape)}")
+            with self._bound_lock:
+                np.multiply(state, scale, out=self._x1[0])
+                self._session.run_with_iobinding(self._binding)
+                return self._q1[0].copy()
+        n = self.width - self.place_width
+        if self.place_width == 0 or state.shape != (n,) or place.shape != (self.place_width,):
+            raise ValueError(f"state and place shapes: expected [{n}] and [{self.place_width}] ({self.source}), "
+                             f"found {list(state.shape)} and {list(place.shape)}")
         with self._bound_lock:
-            np.multiply(state, scale, out=self._x1[0])
+            np.multiply(state, scale, out=self._x1[0, :n])
+            self._x1[0, n:] = place
             self._session.run_with_iobinding(self._binding)
             return self._q1[0].copy()
 

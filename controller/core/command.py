@@ -35,7 +35,10 @@ class StepSample(NamedTuple):
     `frame` is the perception vector pushed onto the memory stack (metres), None on a fault
     step (nothing pushed). `depth`/`ir` are the raw latest readings the env's reward is
     computed from (the unfiltered fused minimum, as hil_sim/world/env.py does). `contact` is a
-    fresh bumper press now: the collision term of the reward."""
+    fresh bumper press now: the collision term of the reward. With a place input
+    (controller/core/place_feed.py), `place` is the crop the network was fed after the stack
+    (zeros without odometry) and `visit_weight` the visited cell's weight before this step's
+    visit, the visit reward's input (None: no visit); both None for a frames-only model."""
     frame: np.ndarray | None
     action: int | None            # the action driven (after turn commitment and the shield)
     depth: np.ndarray | None
@@ -44,6 +47,8 @@ class StepSample(NamedTuple):
     collision: bool               # a contact began this step (counted once)
     vetoed: bool
     learning: bool                # Controller.learning after this step's mode events
+    place: np.ndarray | None = None
+    visit_weight: float | None = None
 
 
 class Drive(NamedTuple):

@@ -17,6 +17,7 @@ from controller.core import state
 from controller.core.command import Command, Drive, StepSample
 from controller.core.config import ControllerConfig, ControllerConfigError
 from controller.core.place import PlaceKeeper
+from controller.core.place_feed import PlaceFeed
 from controller.mission import docking
 from controller.mission.modes import (
     Event,
@@ -72,6 +73,8 @@ class Controller:
         self._shield = config.shield_config()
         self._near = NearField(config.near_field_config())   # close returns out of view, for the shield
         self.place = PlaceKeeper(config)       # odometry, the dock, the trail home (controller/core/place.py)
+        # The model's place input, fed after the stack (controller/core/place_feed.py); None: frames only.
+        self.place_feed = None if config.place_input is None else PlaceFeed(config.place_input)
         self._modes = config.mode_config()
         self._docking_cfg = config.docking_config()
         self._docking: docking.DockingState | None = None   # one mission's attempts (controller/mission/docking.py)
@@ -91,7 +94,7 @@ class Controller:
         self.sample: StepSample | None = None   # the last step, for online learning
 
     # Fields the perceiver, stack, filters and action velocities were built from.
-    FIXED_FIELDS = ("memory_frames", "control_rate_hz", "linear_speed", "angular_speed", "perception",
+    FIXED_FIELDS = ("memory_frames", "place_input", "control_rate_hz", "linear_speed", "angular_speed", "perception",
                     "column_filter", "range_filter")
 
     def reconfigure(self, config: ControllerConfig) -> None:
@@ -120,7 +123,9 @@ class Controller:
         if fault is None:
             self._perception = self.perceiver.perception()
             self._near.observe(self.perceiver.ir, self._perception.ranges, cfg.perception.min_range)
-            q = self.policy.scaled_q_values(self.stack.push(self._perception.ranges), self._scale)
+            stack = self.stack.push(self._perception.ranges)
+            q = (self.policy.scaled_q_values(stack, self._scale) if self.place_feed is None
+                 else self.policy.scaled_q_values(stack, self._scale, self.place_feed.step(self.place, now)))
             if not all(map(math.isfinite, q.tolist())):
                 fault = "non-finite Q-values"
         battery, charging, mode = self._battery(now), self._charging(now), self.mode_state.mode
@@ -174,9 +179,10 @@ class Controller:
         if fault is not None:
             return StepSample(None, None, None, None, False, False, False, self.learning)
         assert self._perception is not None
-        depth, ir = self._tracks["depth"].held(), self._tracks["ir"].held()
+        depth, ir, feed = self._tracks["depth"].held(), self._tracks["ir"].held(), self.place_feed
         return StepSample(self._perception.ranges, d.action, depth.image, ir.ranges, self._pressed, d.collision,
-                          d.vetoed, self.learning)
+                          d.vetoed, self.learning, None if feed is None else feed.crop,
+                          None if feed is None else feed.weight)
 
     def _drive(self, now: float, q: np.ndarray | None, fault: str | None) -> Drive:
         mode = self.mode_state.mode
@@ -362,7 +368,7 @@ class Controller:
                                                     "reason": t.reason, "battery": t.battery, "time": t.time},
                 "docking": {} if d is None else {"phase": d.phase.value, "attempt": d.attempt,
                                                  "failures": "; ".join(d.failures)},
-                **self.place.diagnostics()}
+                **self.place.diagnostics(), **({} if self.place_feed is None else self.place_feed.diagnostics())}
 
     def place_trail(self) -> np.ndarray | None:
         """The trail home in the odom frame, (N, 2), dock's end first; None while unreliable."""

@@ -62,13 +62,20 @@ class PlaceKeeper:
     def carry(self, linear: float, angular: float, dt: float) -> None:
         self.odom.commanded(linear * dt, angular * dt)
 
-    def update(self, now: float, mode: Mode, battery: float | None, charging: bool,
-               detection: DockReading | None) -> None:
+    def locate(self, now: float) -> Pose | None:
+        """This step's fresh odometry pose, after the tracker's silence check (None: none fresh,
+        or frozen). Idempotent within a step: the place input asks before inference
+        (controller/core/place_feed.py), update() after, and both see the same pose."""
         timeout = self.config.sensor_timeout_s
         self.odom.check(now, timeout)
+        return self.odom.pose(now, timeout)
+
+    def update(self, now: float, mode: Mode, battery: float | None, charging: bool,
+               detection: DockReading | None) -> None:
+        pose = self.locate(now)
         if self.odom.breaks != self.memory.epoch and not self._verify:
             self.memory.forget(self.odom.last_break or "odometry frame changed")
-        pose = self.pose = self.odom.pose(now, timeout)
+        self.pose = pose
         if pose is None:
             return
         if self._verify:

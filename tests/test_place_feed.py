@@ -1,9 +1,11 @@
 """The place input in Controller.step (controller/core/place_feed.py): the network is fed the visit
 memory's crop after the scaled stack, zeros without odometry, a fresh memory after a break of the
-odom frame; a frames-only model is fed as before."""
+odom frame, and the memory survives checkpoints; a frames-only model is fed as before."""
 
 from __future__ import annotations
 
+import io
+import json
 import math
 
 import numpy as np
@@ -125,6 +127,74 @@ def test_an_odometry_break_resets_the_visit_memory(place_model, monkeypatch):
     assert c.sample.visit_weight == fresh.visit(Pose(0.0, 0.0, 0.0), t, before) == 0.0
     assert np.array_equal(calls[-1][2], fresh.crop(Pose(0.0, 0.0, 0.0), t, before)), "cells of the old frame remain"
     assert c.place_feed.driven_m == before, "the odometer counted the jump back to the origin"
+
+
+def _through_a_file(state):
+    """As a checkpoint stores it: arrays through an .npz (no pickle), the rest through JSON."""
+    arrays, meta = state
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    buffer.seek(0)
+    with np.load(buffer, allow_pickle=False) as loaded:
+        arrays = {k: loaded[k] for k in loaded.files}
+    return arrays, json.loads(json.dumps(meta))
+
+
+def test_a_checkpoint_resumes_the_visit_memory_exactly(place_model, monkeypatch):
+    a = controller(place_model)
+    for k in range(25):
+        a.step(readings(k * PERIOD, path_pose(k)), k * PERIOD)
+    arrays, meta = _through_a_file(a.get_state())
+    assert any(key.startswith("place_input.visits.") for key in arrays)
+    b = controller(place_model, seed=1)
+    b.set_state(arrays, meta, exact=True)
+    calls_a, calls_b = spy(a, monkeypatch), spy(b, monkeypatch)
+    for k in range(25, 45):
+        t = k * PERIOD
+        qa, qb = a.step(readings(t, path_pose(k)), t).q_values, b.step(readings(t, path_pose(k)), t).q_values
+        assert np.array_equal(calls_a[-1][2], calls_b[-1][2]) and np.array_equal(qa, qb)
+        assert a.sample.visit_weight == b.sample.visit_weight
+    assert a.diagnostics(t)["place_input"] == b.diagnostics(t)["place_input"]
+
+
+def test_a_real_restart_keeps_the_visits_while_odometry_continues(place_model, monkeypatch):
+    a = controller(place_model)
+    for k in range(25):
+        a.step(readings(k * PERIOD, path_pose(k)), k * PERIOD)
+    saved = _through_a_file(a.get_state())
+    calls_a = spy(a, monkeypatch)
+    t = 100.0            # the power came back later; the base driver kept its odometry
+    a.step(readings(t, path_pose(24)), t)
+    kept = controller(place_model, seed=1)
+    kept.set_state(*saved, exact=False)
+    calls = spy(kept, monkeypatch)
+    kept.step(readings(t, path_pose(24)), t)
+    assert kept.place_feed.resets == 0 and np.array_equal(calls[-1][2], calls_a[-1][2])
+    for start, now, why in ((Pose(0.0, 0.0, 0.0), t, "restarted too"), (path_pose(24), 1.0, "clock")):
+        other = controller(place_model, seed=1)   # odometry restarted at the origin; a clock behind the save
+        other.set_state(*saved, exact=False)
+        calls = spy(other, monkeypatch)
+        other.step(readings(now, start), now)
+        assert other.place_feed.resets == 1 and why in other.place_feed.why
+        fresh = VisitMemory(VisitConfig.from_place_input(PLACE))
+        fresh.visit(start, now, 0.0)
+        assert np.array_equal(calls[-1][2], fresh.crop(start, now, 0.0)), "only this step's own visit should remain"
+
+
+def test_a_checkpoint_without_a_place_input_still_loads(place_model, forward_model):
+    frames_only = controller(forward_model, ControllerConfig())
+    for k in range(5):
+        frames_only.step(readings(k * PERIOD, path_pose(k)), k * PERIOD)
+    arrays, meta = frames_only.get_state()
+    assert not any(key.startswith("place_input.") for key in arrays) and "place_input" not in meta
+    again = controller(forward_model, ControllerConfig())
+    again.set_state(arrays, meta, exact=True)
+    assert again.steps == frames_only.steps and again.place_feed is None
+    # a place model's controller given a checkpoint from before the place input: the rest is restored
+    c = controller(place_model)
+    fresh = c.place_feed
+    c.set_state(arrays, meta, exact=False)
+    assert c.place_feed is fresh and c.steps == frames_only.steps
 
 
 def test_a_frames_only_model_is_fed_as_before(forward_model, monkeypatch):

@@ -1,6 +1,11 @@
 """A Controller's state for checkpoints (controller/learning/runtime.py): arrays for a .npz
 (non-finite times such as -inf stay exact there) and JSON for the rest. `self` is the
-controller.core.controller.Controller (not imported: it imports this module)."""
+controller.core.controller.Controller (not imported: it imports this module).
+
+The place input's visit memory and odometer (controller/core/place_feed.py) go under
+PLACE_INPUT_PREFIX, and are restored on a real restart too, as the place memory is; a
+checkpoint without them (from before the place input, or of a frames-only model) restores the
+rest and keeps the fresh feed."""
 
 from __future__ import annotations
 
@@ -10,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from controller.core.place import PlaceKeeper
+from controller.core.place_feed import PlaceFeed
 from controller.mission.modes import Mode, ModeState
 from controller.perception.perceiver import Perceiver
 from controller.perception.readings import restored_track
@@ -18,6 +24,7 @@ from controller.safety.near_field import NearField
 from controller.state_keys import under_prefix, with_prefix
 
 MODE_TIMES = ("entered_at", "started_at", "last_dock_seen", "last_charging")
+PLACE_INPUT_PREFIX = "place_input."
 
 
 def controller_state(self: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -40,6 +47,9 @@ def controller_state(self: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
             "mode": self.mode_state.mode.value, "resume_mode": self.mode_state.resume_mode.value,
             "driven": self._driven, "pressed": self._pressed, "fault": self._fault, "tracks": tracks,
             "place": place_meta}
+    if self.place_feed is not None:
+        feed_arrays, meta["place_input"] = self.place_feed.get_state()
+        arrays.update(with_prefix(PLACE_INPUT_PREFIX, feed_arrays))
     return arrays, meta
 
 
@@ -53,6 +63,11 @@ def restore_controller_state(self: Any, arrays: dict[str, np.ndarray], meta: dic
         if "place" in meta:        # a checkpoint from before the place memory has none: keep a fresh one
             place = PlaceKeeper(self.config)
             place.set_state(under_prefix(arrays, "place."), meta["place"], exact)
+        feed = None
+        if self.place_feed is not None and "place_input" in meta:
+            feed = PlaceFeed(self.place_feed.place)
+            feed.set_state(under_prefix(arrays, PLACE_INPUT_PREFIX), meta["place_input"], exact,
+                           (place or self.place).odom.breaks)
         if exact:
             perceiver = Perceiver(self.config.perception, self.config.column_filter, self.config.range_filter,
                                   self.config.control_period_s)
@@ -72,6 +87,8 @@ def restore_controller_state(self: Any, arrays: dict[str, np.ndarray], meta: dic
     self.rng.bit_generator.state = rng.bit_generator.state
     if place is not None:
         self.place = place
+    if feed is not None:
+        self.place_feed = feed
     if exact:
         self.perceiver, self.stack, self.mode_state, self._tracks = perceiver, stack, mode_state, tracks
         self._near = near

@@ -77,9 +77,19 @@ def nearest_range(depth: np.ndarray, ir: np.ndarray, cfg: PerceptionConfig, rewa
 
 
 def transition_reward(action: int, sample: StepSample, perception: PerceptionConfig, cfg: RewardConfig) -> float:
-    """The reward (docs/design.md §1; controller/learning/reward.py, training's) for `action`, given where it led."""
+    """The reward (docs/design.md §1; controller/learning/reward.py, training's) for `action`, given where it led:
+    with a place input, the visit reward for the cell it arrived in (none without odometry)."""
     assert sample.depth is not None and sample.ir is not None
-    return reward(action, nearest_range(sample.depth, sample.ir, perception, cfg), sample.contact, cfg)
+    return reward(action, nearest_range(sample.depth, sample.ir, perception, cfg), sample.contact, cfg,
+                  visit_weight=sample.visit_weight)
+
+
+def largest_reward(cfg: RewardConfig, place: bool) -> float:
+    """The largest |reward| of one step: a visit bonus (only paid with a place input) adds to any
+    but the collision's."""
+    visit = cfg.visit_reward if place else 0.0
+    return max(abs(cfg.collision_penalty), *(max(abs(r), abs(r + visit)) for r in
+                                             (cfg.obstacle_penalty, cfg.turn_penalty, cfg.forward_reward)))
 
 
 def _copy(weights: Weights) -> Weights:
@@ -132,14 +142,16 @@ class LearningCore:
         self.base = base
         self.offer = offer
         self.log = logger
-        self.replay = FrameReplay(config.replay_size, controller.memory_frames, controller.perception.columns)
+        place = controller.place_input   # its crop follows the stack in every state (place_feed.py)
+        self.replay = FrameReplay(config.replay_size, controller.memory_frames, controller.perception.columns,
+                                  extra_width=0 if place is None else place.width)
+        self._stack_width = self.replay.frames_per_state * self.replay.columns
         self.learner = NumpyDQN(_copy(weights), config.learner)
         self.rng = np.random.default_rng(config.seed)
         self.shadow = ShadowRing(config.swap.shadow_size, base.width)
         self.watch = PerformanceWatch(config.swap)
         self.reward = config.reward if config.reward is not None else trained_reward(base.metadata.training_config)
-        largest = max(abs(self.reward.collision_penalty), abs(self.reward.obstacle_penalty),
-                      abs(self.reward.turn_penalty), abs(self.reward.forward_reward))
+        largest = largest_reward(self.reward, place is not None)
         self.max_abs_q = default_max_abs_q(config.swap, largest, config.learner.gamma)
         self.deployed, self.good = base, base
         self.deployed_weights, self.good_weights = _copy(weights), _copy(weights)
@@ -156,15 +168,17 @@ class LearningCore:
     # -- transitions ---------------------------------------------------------------------
 
     def on_sample(self, sample: StepSample, state: np.ndarray | None, update: bool = True) -> None:
-        """One control step: close the pending transition, open the next, then learn."""
+        """One control step: close the pending transition, open the next, then learn. `state` is
+        what the network was fed: the scaled stack, then the place input if the model has one."""
         if not sample.learning or sample.frame is None or state is None:
             self.prev_action, self.prev_state = None, None   # a fault or a pause ends the episode
             return
-        frame = state[-self.perception.columns:]
+        n = self._stack_width
+        frame, extra = state[n - self.perception.columns:n], (state[n:] if self.replay.extra_width else None)
         if self.prev_action is not None:
             assert self.prev_state is not None
             r = transition_reward(self.prev_action, sample, self.perception, self.reward)
-            self.replay.add(self.prev_action, r, frame, False)   # the robot never ends in a terminal state
+            self.replay.add(self.prev_action, r, frame, False, extra)   # the robot never ends in a terminal state
             self.shadow.add(self.prev_state, self.prev_action, r, state)
             self.watch.record(r, self.prev_vetoed, sample.collision)
             self.counters["transitions"] += 1
@@ -174,7 +188,7 @@ class LearningCore:
             else:
                 self.counters["skipped_updates"] += self.config.train_every
         elif sample.action is not None:
-            self.replay.start_episode(frame)
+            self.replay.start_episode(frame, extra)
             self.counters["episodes"] += 1
         if sample.action is None:          # backing off, docking: not the policy's, the chain breaks
             self.prev_action, self.prev_state = None, None
@@ -258,7 +272,8 @@ class LearningCore:
         starts a new episode: the transition pending at the save never got its outcome."""
         if meta.get("version") != STATE_VERSION:
             raise ValueError(f"online state version: expected {STATE_VERSION}, found {meta.get('version')!r}")
-        replay = FrameReplay(self.replay.capacity, self.contract.memory_frames, self.replay.columns)
+        replay = FrameReplay(self.replay.capacity, self.contract.memory_frames, self.replay.columns,
+                             extra_width=self.replay.extra_width)
         replay.set_state(groups["replay"])
         learner = NumpyDQN(_copy(self.learner.online), self.config.learner)
         learner.set_state(groups["learner"])

@@ -134,6 +134,8 @@ class OnlineRuntime:
         assert sample is not None
         if sample.learning or self._was_learning:
             state = None if sample.frame is None else controller.stack.state * self._scale
+            if state is not None and sample.place is not None:   # as the network was fed: the crop after it
+                state = np.concatenate([state, sample.place])
             self._submit(("sample", sample, state))
         if self._last_periodic is None:
             self._last_periodic = now

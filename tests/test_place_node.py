@@ -10,11 +10,17 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 
+from controller.core.config import ControllerConfig
+from controller.policy.contract import ModelError, read_model_file
+from controller.policy.place_input import PlaceInput
 from controller.ros import conversions as rc
 from controller.ros.node import MODE_QOS, ControllerNode
 from controller.ros.place_path import TrailPublisher
+from tests.controller_fixtures import write_model
+from tests.model_helpers import with_props, write
 from tests.ros_helpers import ros_side, unique_domain_id
 from tests.test_node import Sensors
 
@@ -27,10 +33,10 @@ NODE = "/mmqn_controller"
 
 
 @contextmanager
-def node_in_process():
+def node_in_process(overrides: list[Parameter] | None = None):
     """The node in the test side's Context (its executor spins both), so its readings can be seen."""
     with ros_side(unique_domain_id()) as side:
-        node = ControllerNode(context=side.context, seed=0)
+        node = ControllerNode(context=side.context, seed=0, parameter_overrides=overrides)
         side.executor.add_node(node)
         try:
             yield side, node
@@ -115,3 +121,41 @@ def test_an_odometry_warning_is_at_least_warn_and_says_so():
         values = rc.diagnostic_values(next(s for s in diags[start:] if warned("WARN")(s)))
         assert values["odometry.state"] == "frozen" and values["place.why"] == "odometry frozen"
         assert values["place.trail_m"] == "12.5"
+
+
+# -- the place input: the model's, fed from odometry ----------------------------------------------
+
+PLACE = PlaceInput(cells=5)
+
+
+@pytest.fixture(scope="module")
+def place_model(tmp_path_factory):
+    return write_model(tmp_path_factory.mktemp("place") / "place.onnx", ControllerConfig(place_input=PLACE))
+
+
+def test_the_node_feeds_the_place_input_its_model_declares_and_warns_without_odometry(place_model):
+    with node_in_process([Parameter("model_path", value=str(place_model))]) as (side, node):
+        assert node.config.place_input == PLACE
+        assert node.set_parameters([Parameter("battery_low", value=0.25)])[0].successful
+        assert node.config.place_input == PLACE, "a run-time parameter change dropped the model's place input"
+        diags: list = []
+        side.node.create_subscription(DiagnosticArray, "diagnostics", lambda m: diags.extend(m.status),
+                                      QoSProfile(depth=100))
+        sensors = Sensors(side)
+
+        def zeros(s):
+            return rc.level_name(s) == "WARN" and "; place input: no odometry (waiting): zeros" in s.message
+        assert side.spin_until(lambda: any(map(zeros, diags)), 30.0, every=sensors.publish), \
+            [(rc.level_name(s), s.message) for s in diags[-3:]]
+        assert node.controller is not None and node.controller.place_feed.spells == 1
+        assert node._zero_spells.seen == 1, "the spell of zeros was not warned of"
+
+
+def test_a_model_whose_place_input_it_cannot_feed_is_refused_at_start(tmp_path, place_model):
+    unknown = '{"cell_m": 0.5, "cells": 5, "drift_m": 50.0, "half_life_s": 120.0, "kind": "rooms-v1"}'
+    path = write(with_props(read_model_file(place_model), place_input=unknown), tmp_path / "rooms.onnx")
+    with ros_side(unique_domain_id()) as side, pytest.raises(ModelError) as refused:
+        ControllerNode(context=side.context, parameter_overrides=[Parameter("model_path", value=str(path))])
+    message = str(refused.value)
+    assert "\n" not in message and str(path) in message and "mmqn.place_input" in message, message
+    assert "'rooms-v1'" in message and "visits-v1" in message, message

@@ -64,9 +64,10 @@ from controller.ros.parameters import (
     coerce,
     config_from_values,
     mission_mode,
+    model_place_input,
     unknown_parameters_line,
 )
-from controller.ros.place_path import TrailPublisher
+from controller.ros.place_path import TrailPublisher, ZeroSpells, describe_place, place_warnings
 
 IR_TOPICS = ("ir/left", "ir/center", "ir/right")
 MODE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -97,7 +98,8 @@ class ControllerNode(Node):
         self._values = {spec.name: coerce(spec.name, self.declare_parameter(
             spec.name, spec.default, ParameterDescriptor(description=spec.description, dynamic_typing=True)).value)
             for spec in PARAMS}
-        self.config = config_from_values(self._values)
+        self._place_input = model_place_input(str(self._values["model_path"]))   # the model's, no parameter
+        self.config = config_from_values(self._values, self._place_input)
         self._warn_unknown_parameters()
         self.policy = QPolicy.load(str(self._values["model_path"]), self.config.expected_contract(),
                                    policy_config or PolicyConfig(), logging.getLogger("mmqn.policy"))
@@ -143,8 +145,10 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._timer = self.create_timer(self.config.control_period_s, self._tick)   # on the node's clock
         self._place_timer = self.create_timer(PLACE_MEMORY_PERIOD_S, self._publish_place)   # off the tick
+        self._zero_spells = ZeroSpells()
         self.get_logger().info(f"model {self.policy.model_id} on {self.policy.provider}, "
-                               f"{self.config.control_rate_hz:g} Hz, memory {self.config.memory_frames}")
+                               f"{self.config.control_rate_hz:g} Hz, memory {self.config.memory_frames}, "
+                               f"place input {describe_place(self._place_input)}")
 
     def _online_runtime(self) -> OnlineRuntime:
         path, contract = str(self._values["model_path"]), self.config.expected_contract()
@@ -263,6 +267,9 @@ class ControllerNode(Node):
             self._mode_pub.publish(String(data=command.mode.value))
             if command.transition is not None:
                 self._announce(command)
+        zeros = self._zero_spells.news(None if self.controller is None else self.controller.place_feed)
+        if zeros is not None:
+            self.get_logger().warning(zeros)
         elapsed = time.perf_counter() - started
         self._loop = (elapsed, max(elapsed, self._loop[1]))
         self._report(command, now)
@@ -303,11 +310,7 @@ class ControllerNode(Node):
         learner = values["learner"]
         if level == "OK" and (values["refused"] or learner["checkpoint_error"] or learner["failed"]):
             level = "WARN"
-        message = command.reason
-        odometry_warn = values.get("odometry", {}).get("warn", "")   # the core's, from issue 15 on
-        if odometry_warn:          # the mission goes on without the way home: say so, at least WARN
-            level = "ERROR" if level == "ERROR" else "WARN"
-            message = f"{message}; odometry: {odometry_warn}"
+        level, message = place_warnings(values, level, command.reason)
         values.update(loop_ms=round(self._loop[0] * 1e3, 3), loop_max_ms=round(self._loop[1] * 1e3, 3),
                       problems=dict(self._problems), model_path=self._values["model_path"])
         self._loop = (self._loop[0], 0.0)
@@ -352,7 +355,7 @@ class ControllerNode(Node):
             for param in params:
                 if param.name in SPECS:
                     candidate = check_change(param.name, param.value, candidate, started=True)
-            config = config_from_values(candidate)
+            config = config_from_values(candidate, self._place_input)
         except UserInputError as error:
             return SetParametersResult(successful=False, reason=str(error))
         self._values, self.config = candidate, config

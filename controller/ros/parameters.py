@@ -19,6 +19,8 @@ from controller.core.config import DOCK_TOLERANCES, ControllerConfig
 from controller.core.controller import Controller
 from controller.errors import UserInputError
 from controller.mission.modes import Mode
+from controller.policy.contract import declared_metadata
+from controller.policy.place_input import PlaceInput
 
 NODE_NAME = "mmqn_controller"   # its parameters sit under this name in params/controller.yaml
 _DEFAULTS = ControllerConfig()
@@ -185,14 +187,26 @@ def coerce(name: str, value: Any) -> bool | int | float | str:
     return value
 
 
-def config_from_values(values: dict[str, Any]) -> ControllerConfig:
-    """Parameter values (already coerced) -> the controller's config; errors name the parameter."""
+def config_from_values(values: dict[str, Any], place_input: PlaceInput | None = None) -> ControllerConfig:
+    """Parameter values (already coerced) -> the controller's config; errors name the parameter.
+    `place_input` is no parameter: it is part of the model, and the node reads it from the model
+    file (model_place_input)."""
     period = values.get("checkpoint_period_s", SPECS["checkpoint_period_s"].default)
     if not period > 0:
         raise UserInputError(f"checkpoint_period_s = {period!r}: expected a finite number > 0")
     if values.get("model_path", "x") == "":
         raise UserInputError("model_path = '': expected the path of an ONNX model file")
-    return ControllerConfig(**{name: values[name] for name in _CONFIG_FIELDS if name in values})
+    return ControllerConfig(**{name: values[name] for name in _CONFIG_FIELDS if name in values},
+                            place_input=place_input)
+
+
+def model_place_input(path: str) -> PlaceInput | None:
+    """The place input the model file declares (mmqn.place_input), which the controller then feeds;
+    a ModelError naming the file and the key for one this controller cannot feed (an unknown kind).
+    memory_frames, by contrast, is a parameter the model must match: the user says what the robot
+    remembers, and a model trained for another memory is refused; a place input has no setting of
+    the robot's to match (the odometry is there or not), so the model says."""
+    return declared_metadata(path).place
 
 
 def check_change(name: str, value: Any, current: dict[str, Any], started: bool) -> dict[str, Any]:

@@ -1,5 +1,6 @@
 """`~/place_memory`'s sender: the place memory's trail home as a nav_msgs/Path, sent only when
-it changed (the node's timer calls it at most once a second, off the control tick)."""
+it changed (the node's timer calls it at most once a second, off the control tick); and how the
+node reports the core's place warnings (odometry, the place input) in diagnostics and the log."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.policy.place_input import PlaceInput
 from controller.ros import conversions as rc
 
 
@@ -30,3 +32,35 @@ class TrailPublisher:
         self._publish(rc.trail_to_path(points, stamp, self.frame_id))
         self._sent = (points.copy(), self.frame_id)
         return True
+
+
+def place_warnings(values: dict[str, Any], level: str, message: str) -> tuple[str, str]:
+    """The diagnostics' level and message with the core's place warnings: odometry that cannot
+    be trusted (the mission goes on without the way home) and a place input fed zeros (the
+    policy drives on without knowing where it has been) make it at least WARN, and say so."""
+    for key, label in (("odometry", "odometry"), ("place_input", "place input")):
+        warn = values.get(key, {}).get("warn", "")
+        if warn:
+            level = "ERROR" if level == "ERROR" else "WARN"
+            message = f"{message}; {label}: {warn}"
+    return level, message
+
+
+def describe_place(place: PlaceInput | None) -> str:
+    """The model's place input for the start-up line; "none" for a frames-only model."""
+    return "none" if place is None else place.describe()
+
+
+class ZeroSpells:
+    """One log line per spell of a place input fed zeros (controller/core/place_feed.py), not one a tick."""
+
+    def __init__(self) -> None:
+        self.seen = 0
+
+    def news(self, feed: Any) -> str | None:
+        """What to warn of for `feed` (a PlaceFeed, or None for a frames-only model), if it is new."""
+        if feed is None or feed.spells == self.seen:
+            return None
+        self.seen = feed.spells
+        return (f"place input ({feed.place.describe()}): {feed.state}; the policy is fed zeros for where it "
+                "has been until odometry is back")

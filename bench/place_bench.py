@@ -2,16 +2,23 @@
 the step without it): the same controller step with odometry coming in and the trail kept
 (exploring), and with SEEKING_DOCK homing along a 400-crumb trail, each against the step with
 no odometry, measured alternately so both see the same machine. Homing plans (chooses its
-target on the depth points) once in each plan_every_s, so its mean is reported beside its p50."""
+target on the depth points) once in each plan_every_s, so its mean is reported beside its p50.
+
+The place input (issue 16; the same budget): a model of the same layers declaring a 9 x 9 visits
+crop, driven along the exploring path, against the frames-only model on that path: the visit
+memory's visit and crop and the 81 more inputs of the first layer."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
+from bench.random_model import PAPER_LAYERS, write_random_model
 from bench.report import Result, result
 from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
@@ -20,14 +27,23 @@ from controller.navigation.config import NavigationConfig
 from controller.navigation.odometry import Pose
 from controller.perception.readings import BatteryReading, DepthReading, OdomReading, RangeReading, Readings
 from controller.policy.onnx_policy import QPolicy
+from controller.policy.place_input import PlaceInput
 
 TRAIL_CRUMBS = 400
+CIRCLE_M = 5.0
 
 
 def _readings(frame: np.ndarray, t: float, pose: Pose | None) -> Readings:
     ir = np.array([np.inf, 1.2, np.inf], dtype=np.float32)
     odom = None if pose is None else OdomReading(pose.x, pose.y, pose.yaw, 0.25, 0.0, t)
     return Readings(DepthReading(frame, t), RangeReading(ir, t), BatteryReading(0.9, False, -1.0, t), odom=odom)
+
+
+def _circling(k: int) -> Pose:
+    """5 cm a step round a 5 m radius: a loop cut once a lap (628 steps), and never a step the
+    odometry checks would take for a jump (a spiral's steps outgrew them after ~470 steps)."""
+    s = 0.05 * k / CIRCLE_M
+    return Pose(CIRCLE_M * math.sin(s), CIRCLE_M * (1.0 - math.cos(s)), s)
 
 
 def _homing_controller(config: ControllerConfig, policy: QPolicy) -> Controller:
@@ -41,7 +57,19 @@ def _homing_controller(config: ControllerConfig, policy: QPolicy) -> Controller:
     return c
 
 
-def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Generator) -> list[Result]:
+def _place_controller(config: ControllerConfig, layers: tuple[int, ...]) -> Controller:
+    """The controller of a random model like the bench's, with a 9 x 9 place input."""
+    placed = dataclasses.replace(config, place_input=PlaceInput())
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "place.onnx"
+        write_random_model(path, placed, layers)
+        policy = QPolicy.load(path, placed.expected_contract())
+    return Controller(placed, policy, np.random.default_rng(0), 0.0)
+
+
+def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Generator,
+        layers: tuple[int, ...] = PAPER_LAYERS) -> list[Result]:
+    """`layers`: the hidden layers of `policy`, which the place input's model copies."""
     # A wall from 0.8 m on the left to 3 m on the right: near points for homing to keep.
     wall = np.broadcast_to(np.linspace(0.8, 3.0, 80, dtype=np.float32), (60, 80))
     frames = [np.clip(wall + rng.normal(0, 0.02, (60, 80)).astype(np.float32), 0.6, 4.5) for _ in range(8)]
@@ -50,15 +78,16 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
     seeking_config = dataclasses.replace(config, navigation=NavigationConfig(progress_timeout_s=1e9))
     runs = {"without": Controller(config, policy, np.random.default_rng(0), 0.0),
             "exploring": Controller(config, policy, np.random.default_rng(0), 0.0),
-            "homing": _homing_controller(seeking_config, policy)}
+            "homing": _homing_controller(seeking_config, policy),
+            "place input": _place_controller(config, layers)}
     samples: dict[str, list[float]] = {k: [] for k in runs}
     for k in range(n + 20):
         t = (k + 1) * period
         for name, c in runs.items():
             if name == "without":
                 pose = None
-            elif name == "exploring":      # driving on: a crumb every fourth step, loops cut now and then
-                pose = Pose(0.05 * k * math.cos(0.01 * k), 0.05 * k * math.sin(0.01 * k), 0.01 * k)
+            elif name in ("exploring", "place input"):   # driving on: a crumb every fourth step, loops cut
+                pose = _circling(k)
             else:                          # part-way home on the trail, looking along it, moving 2 cm a step
                 pose = Pose(0.2 * (TRAIL_CRUMBS - 50) - 0.02 * (k % 2), 0.0, math.pi)   # (still odometry: frozen)
             readings = _readings(frames[k % 8], t, pose)
@@ -67,6 +96,8 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
             if k >= 20:
                 samples[name].append(time.perf_counter() - start)
     assert runs["homing"].place.homing is not None, "the homing bench must measure homing"
+    feed = runs["place input"].place_feed
+    assert feed is not None and feed.state == "fed", "the place input bench must feed the crop"
     us = 1e6
     base = float(np.median(samples["without"])) * us
     out = [result(f"place memory, {name}, per step p50", float(np.median(samples[name])) * us - base, "us",
@@ -75,6 +106,9 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
     # Homing chooses its target once in each plan_every_s: the p50 is a step that steers at the
     # chosen point; the mean carries the planning steps too (no budget: reported).
     mean_base = float(np.mean(samples["without"])) * us
+    exploring = float(np.median(samples["exploring"])) * us
+    out.append(result("place input 9x9, per step p50", float(np.median(samples["place input"])) * us - exploring,
+                      "us", "controller.step 80x60 p50 with odometry, frames only", exploring, "<= 50"))
     out.append(result("place memory, homing, per step mean", float(np.mean(samples["homing"])) * us - mean_base,
                       "us", "controller.step 80x60 mean without odometry", mean_base, None))
     return out

@@ -25,23 +25,21 @@ footprint (at most sqrt(2) * (cells - 1) + 2 cells across) from aliasing itself.
 seen depend on n only through such overwrites, so training and the robot must use the same
 ring_factor (both take VisitConfig's default today; it is not in the model contract).
 
-Not wired in yet. What that needs:
+Where it is fed:
 
-- Controller.step: when the model declares a place input (ExpectedContract.place_input from a
-  ControllerConfig field), one VisitMemory; each policy step, with a fresh pose from
-  PlaceKeeper's OdomTracker (`pose(now, timeout)`) and the odometer (metres driven, summed from
-  accepted poses), call visit() then append crop() after the scaled stack as the network input
-  (the crop is not scaled: it is already in [0, 1)). Without fresh odometry (None pose, a break
-  of the frame) feed zeros and WARN once per episode of it; reset() on a break (reset, jump),
-  since the remembered cells no longer join up with the frame.
-- The checkpoint: get_state()/set_state() under a prefix (controller/state_keys.py), beside the
-  place memory, so a resume is exact.
+- Controller.step (controller/core/place_feed.py): when the model declares a place input
+  (ControllerConfig.place_input, which the node reads from the model file), one VisitMemory; each
+  step that runs the network, with the fresh pose from PlaceKeeper's OdomTracker and the
+  odometer (metres summed from consecutive poses fed), visit() then crop(), the crop appended
+  after the scaled stack (unscaled: it is already in [0, 1)). Without a fresh pose: zeros, said in
+  diagnostics; reset() on a break of the odom frame (reset, jump, silence, freeze). Its state is in
+  the controller's checkpoint (get_state()/set_state() under place_input.).
 - Training: training.pipeline.ObservationPipeline owns a VisitMemory too and feeds it the env's
   drifted odometry (hil_sim's odom with its drift model, never the true pose), so the policy
   learns from the errors the robot will have; reset() with each episode.
-- The learner and replay: states become columns * frames + cells * cells wide (input_width);
-  the replay stores the wider state, export declares the place input through
-  ExpectedContract.place_input so build_metadata writes it.
+- The learner and replay (controller/learning/): states are columns * frames + cells * cells wide
+  (input_width), the replay stores each step's crop beside its frame, the visit reward takes
+  visit()'s return, and candidates declare the place input through ExpectedContract.place_input.
 """
 
 from __future__ import annotations

@@ -18,15 +18,16 @@ from controller.checkpoint.store import CheckpointError, CheckpointStore
 from controller.core.config import ControllerConfig
 from controller.core.controller import StepSample
 from controller.learning.learning_core import OnlineConfig, nearest_range
-from controller.learning.model_swap import PerformanceWatch, SwapConfig, shadow_evaluate, try_candidate
+from controller.learning.model_swap import SwapConfig, shadow_evaluate, try_candidate
 from controller.learning.reward import RewardConfig, reward
 from controller.learning.runtime import OnlineRuntime
+from controller.learning.trial import CANDIDATE, GOOD, PerformanceWatch
 from controller.perception.fusion import PerceptionConfig, perceive
 from tests.controller_fixtures import write_model
 from tests.test_resume_exact import CONFIG, ToyWorld, run, start
 
 SMALL = OnlineConfig(learning_starts=40, swap_every=60, target_update_every=50,
-                     swap=SwapConfig(window=40, shadow_size=32))
+                     swap=SwapConfig(shadow_size=32, block=5, trial=100, early_after=40))
 
 
 @pytest.fixture(scope="module")
@@ -144,37 +145,62 @@ def test_bad_candidates_are_refused(model):
                                SwapConfig(td_ratio=1.0, td_floor=0.01)).ok
 
 
-def test_a_worse_window_after_a_swap_rolls_back(model):
+def test_a_candidate_that_drives_worse_in_its_turns_is_rolled_back_early(model):
     runtime, controller = start(model, ToyWorld(0), seed=0, online=SMALL)
     run(runtime, ToyWorld(4), 60)
-    core = runtime.core
+    core, cfg = runtime.core, SMALL.swap
     base = core.base.model_id
-    for _ in range(SMALL.swap.window):
-        core.watch.record(0.2, False, False)
     for (w, _b) in core.learner.online:
         w *= 1.01                      # weights that differ from the base
     core._try_swap()
-    assert core.counters["swaps"] == 1 and controller.policy.model_id != base and core.watch.on_trial
-    for _ in range(SMALL.swap.window):
-        core.watch.record(-0.5, True, False)
-    core._judge_trial()
-    assert core.counters["rollbacks"] == 1 and controller.policy.model_id == base
-    assert "rolled back" in core.reason and "reward per step fell" in core.reason
+    candidate = controller.policy.model_id
+    assert core.counters["swaps"] == 1 and candidate != base and core.watch.on_trial
+    rng = np.random.default_rng(0)
+    drivers = []
+    while core.watch.on_trial:         # the candidate pushes into walls in its turns: -0.5 a step against 0.2
+        drivers.append(controller.policy.model_id)
+        arm = core.arm_of(controller.policy.model_id)
+        core.observe((-0.5 if arm == CANDIDATE else 0.2) + rng.normal(0, 0.1), arm == CANDIDATE, False, arm)
+    assert drivers[:2 * cfg.block] == [candidate] * cfg.block + [base] * cfg.block, "turns of block steps each"
+    assert len(drivers) == cfg.early_after < cfg.trial, "rolled back at the first look, before the trial's end"
+    assert core.counters["rollbacks"] == 1 and controller.policy.model_id == base and core.candidate is None
+    assert "rolled back" in core.reason and "clearly worse" in core.reason
     assert all(np.array_equal(w, gw) for (w, _), (gw, _) in zip(core.learner.online, core.good_weights, strict=False))
     assert runtime.diagnostics(0.0)["learner"]["rollbacks"] == 1
 
 
-def test_performance_watch_keeps_a_model_that_holds_up():
-    watch = PerformanceWatch(SwapConfig(window=10))
-    for _ in range(10):
-        watch.record(0.1, False, False)
-    assert watch.ready_for_swap
+def test_a_candidate_with_more_contacts_is_rolled_back_at_once(model):
+    runtime, controller = start(model, ToyWorld(0), seed=0, online=SMALL)
+    run(runtime, ToyWorld(4), 60)
+    core = runtime.core
+    for (w, _b) in core.learner.online:
+        w *= 1.01
+    core._try_swap()
+    for _ in range(SMALL.swap.collision_rise + 1):
+        core.observe(0.2, False, True, CANDIDATE)
+    assert core.counters["rollbacks"] == 1 and controller.policy.model_id == core.base.model_id
+    assert "contacts on trial: 3 driven by the candidate, 0 by the last good model" in core.reason
+
+
+def trial_of(watch: PerformanceWatch, good: np.ndarray, loss: float) -> tuple[str, str, int]:
+    """One trial on a recorded reward stream: step k earns good[k], less `loss` in the candidate's turns."""
     watch.swapped()
-    for _ in range(9):
-        watch.record(0.05, False, False)
-    assert watch.verdict() is None
-    watch.record(0.05, False, False)
-    assert watch.verdict()[0] == "keep" and not watch.on_trial
+    for k, r in enumerate(good):
+        arm = watch.driving
+        watch.record(float(r) - (loss if arm == CANDIDATE else 0.0), False, False, arm)
+        verdict = watch.verdict()
+        if verdict is not None:
+            return (*verdict, k + 1)
+    raise AssertionError("the trial never ended")
+
+
+def test_performance_watch_keeps_a_model_that_holds_up():
+    cfg = SwapConfig(block=10, trial=200, early_after=100)
+    watch = PerformanceWatch(cfg)
+    rng = np.random.default_rng(1)
+    outcome, why, steps = trial_of(watch, 0.05 + rng.normal(0, 0.02, cfg.trial), 0.0)
+    assert (outcome, steps) == ("keep", cfg.trial) and not watch.on_trial, why
+    assert watch.counts.sum(axis=0).tolist() == [cfg.trial // 2] * 2 and watch.driving == GOOD
 
 
 def start_with_store(model, world: ToyWorld, directory) -> tuple[OnlineRuntime, object]:
@@ -281,7 +307,14 @@ def test_the_runtime_imports_no_torch_pybullet_or_rclpy():
 def test_bad_online_config_names_the_field():
     with pytest.raises(ValueError, match="learning_starts = 10: expected >= batch_size"):
         OnlineConfig(learning_starts=10)
-    with pytest.raises(ValueError, match="SwapConfig.window = 0"):
-        SwapConfig(window=0)
+    for fields, message in (({"block": 0}, "SwapConfig.block = 0: expected an integer >= 1"),
+                            ({"trial": 3010}, r"SwapConfig.trial = 3010: expected a multiple of 2 x block \(20\)"),
+                            ({"trial": 20}, r"SwapConfig.trial = 20: .* at least two pairs of turns \(40\)"),
+                            ({"early_after": 4000}, r"SwapConfig.early_after = 4000: expected <= trial \(3000\)"),
+                            ({"margin": 0.0}, "SwapConfig.margin = 0.0: expected a finite number > 0"),
+                            ({"keep_z": float("nan")}, "SwapConfig.keep_z = nan: expected a finite number > 0"),
+                            ({"early_z": True}, "SwapConfig.early_z = True: expected a finite number > 0")):
+        with pytest.raises(ValueError, match=message):
+            SwapConfig(**fields)
     runtime_config = ControllerConfig(learning=True)
     assert runtime_config.learning

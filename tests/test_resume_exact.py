@@ -30,9 +30,10 @@ from tests.controller_fixtures import write_model
 
 PERIOD = 0.2
 CONFIG = ControllerConfig(learning=True)
-# ε anneals across the checkpoint; swaps, target syncs and the trial windows fall on both sides.
+# ε anneals across the checkpoint; swaps, target syncs and trials (turns of both models) fall on both sides.
 ONLINE = OnlineConfig(learning_starts=100, swap_every=150, target_update_every=200,
-                      epsilon=EpsilonSchedule(1.0, 0.1, 1500), swap=SwapConfig(window=100, shadow_size=64))
+                      epsilon=EpsilonSchedule(1.0, 0.1, 1500),
+                      swap=SwapConfig(shadow_size=64, block=10, trial=160, early_after=80))
 
 
 class ToyWorld:
@@ -117,6 +118,8 @@ def test_resume_from_a_checkpoint_is_exact(model, tmp_path):
     assert path.name.startswith("ckpt-")
     loaded = store.load_latest()
     assert loaded is not None and loaded.path == path
+    trial = loaded.meta["online"]["watch"]
+    assert trial["on_trial"] and 0 < trial["turn"] < 2 * ONLINE.swap.pairs, f"no trial across the checkpoint: {trial}"
     # A different seed and a fresh process's objects: everything must come from the checkpoint.
     second, controller = start(model, world, seed=12345, store=store)
     assert second.restore(loaded, exact=True)
@@ -128,6 +131,8 @@ def test_resume_from_a_checkpoint_is_exact(model, tmp_path):
     assert a.counters["swaps"] >= 2 and a.counters["updates"] > 1500 and a.counters["episodes"] >= 4, a.counters
     assert_same_arrays(a.learner.get_state(), b.learner.get_state(), "learner (online, target, Adam)")
     assert_same_arrays(a.replay.get_state(), b.replay.get_state(), "replay")
+    assert_same_arrays(a.watch.get_state()[0], b.watch.get_state()[0], "trial")
+    assert a.watch.get_state()[1] == b.watch.get_state()[1] and a.good_at == b.good_at
     assert a.rng.bit_generator.state == b.rng.bit_generator.state
     assert straight.controller.steps == controller.steps
     assert straight.controller._epsilon() == controller._epsilon()

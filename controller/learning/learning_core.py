@@ -19,19 +19,14 @@ import numpy as np
 from controller.core.config import ControllerConfig
 from controller.core.controller import StepSample
 from controller.learning.learner import LearnerConfig, NumpyDQN, Weights
-from controller.learning.model_swap import (
-    PerformanceWatch,
-    SwapConfig,
-    build_candidate,
-    default_max_abs_q,
-    try_candidate,
-)
+from controller.learning.model_swap import SwapConfig, build_candidate, default_max_abs_q, try_candidate
 from controller.learning.replay import Batch, FrameReplay
 from controller.learning.reward import RewardConfig, nearest_obstacle, reward, trained_reward
+from controller.learning.trial import CANDIDATE, GOOD, PerformanceWatch
 from controller.perception.fusion import PerceptionConfig, perceive
 from controller.policy.onnx_policy import EpsilonSchedule, PolicyConfig, QPolicy
 
-STATE_VERSION = 1
+STATE_VERSION = 2   # 2: the interleaved trial (1: a before/after window)
 
 
 @dataclass(frozen=True)
@@ -141,11 +136,13 @@ class LearningCore:
         largest = max(abs(self.reward.collision_penalty), abs(self.reward.obstacle_penalty),
                       abs(self.reward.turn_penalty), abs(self.reward.forward_reward))
         self.max_abs_q = default_max_abs_q(config.swap, largest, config.learner.gamma)
-        self.deployed, self.good = base, base
-        self.deployed_weights, self.good_weights = _copy(weights), _copy(weights)
-        self.deployed_at, self.good_at = -1, -1     # update count each model was built at; -1 = the base
+        self.good, self.good_weights, self.good_at = base, _copy(weights), -1   # -1: the base model
+        self.candidate: QPolicy | None = None       # the model on trial, with its weights and update count
+        self.candidate_weights: Weights = []
+        self.candidate_at = -1
         self.prev_action: int | None = None         # the newest replay frame's action, awaiting its outcome
         self.prev_vetoed = False
+        self.prev_model: str | None = None          # the model id that chose prev_action
         self.prev_state: np.ndarray | None = None
         self.counters = dict.fromkeys(("transitions", "updates", "swaps", "rollbacks", "refused",
                                        "skipped_updates", "episodes"), 0)
@@ -153,10 +150,30 @@ class LearningCore:
         self.loss = math.nan
         self.reason = ""
 
+    @property
+    def deployed(self) -> QPolicy:
+        """The model that should drive now: the candidate in its turns of a trial, else the last good one."""
+        if self.candidate is not None and self.watch.driving == CANDIDATE:
+            return self.candidate
+        return self.good
+
+    def arm_of(self, model_id: str | None) -> int | None:
+        """GOOD or CANDIDATE for the model that drove a transition; None outside a trial or for another model."""
+        if self.candidate is None:
+            return None
+        if model_id is None:          # synchronous callers: the model offered is the one that drove
+            return self.watch.driving
+        ids = (self.good.model_id, self.candidate.model_id)
+        if ids[0] == ids[1]:
+            return self.watch.driving if model_id == ids[0] else None
+        return GOOD if model_id == ids[0] else CANDIDATE if model_id == ids[1] else None
+
     # -- transitions ---------------------------------------------------------------------
 
-    def on_sample(self, sample: StepSample, state: np.ndarray | None, update: bool = True) -> None:
-        """One control step: close the pending transition, open the next, then learn."""
+    def on_sample(self, sample: StepSample, state: np.ndarray | None, update: bool = True,
+                  model_id: str | None = None) -> None:
+        """One control step, `model_id` the model that drove it: close the pending transition,
+        open the next, then learn."""
         if not sample.learning or sample.frame is None or state is None:
             self.prev_action, self.prev_state = None, None   # a fault or a pause ends the episode
             return
@@ -166,9 +183,8 @@ class LearningCore:
             r = transition_reward(self.prev_action, sample, self.perception, self.reward)
             self.replay.add(self.prev_action, r, frame, False)   # the robot never ends in a terminal state
             self.shadow.add(self.prev_state, self.prev_action, r, state)
-            self.watch.record(r, self.prev_vetoed, sample.collision)
             self.counters["transitions"] += 1
-            self._judge_trial()
+            self.observe(r, self.prev_vetoed, sample.collision, self.arm_of(self.prev_model))
             if update:
                 self._learn()
             else:
@@ -180,6 +196,7 @@ class LearningCore:
             self.prev_action, self.prev_state = None, None
         else:
             self.prev_action, self.prev_vetoed, self.prev_state = sample.action, sample.vetoed, state
+            self.prev_model = model_id
 
     def _learn(self) -> None:
         cfg, c = self.config, self.counters
@@ -206,30 +223,38 @@ class LearningCore:
             c["refused"] += 1
             self._say(logging.WARNING, why)
             return
-        self.deployed, self.deployed_weights, self.deployed_at = candidate, weights, c["updates"]
+        self.candidate, self.candidate_weights, self.candidate_at = candidate, weights, c["updates"]
         c["swaps"] += 1
         self.watch.swapped()
-        self._say(logging.INFO, f"swapped in {why}")
+        self._say(logging.INFO, f"swapped in {why}; on trial against {self.good.model_id}")
         self.offer(candidate, self.reason)
 
-    def _judge_trial(self) -> None:
+    def observe(self, r: float, vetoed: bool, collision: bool, arm: int | None) -> None:
+        """One transition for the trial, driven by `arm`: the next turn, or the verdict, when due."""
+        turn_ended = self.watch.record(r, vetoed, collision, arm)
         verdict = self.watch.verdict()
-        if verdict is None:
-            return
-        outcome, why = verdict
+        if verdict is not None:
+            self._judge_trial(*verdict)
+        elif turn_ended:
+            self.offer(self.deployed, self.reason)
+
+    def _judge_trial(self, outcome: str, why: str) -> None:
+        assert self.candidate is not None
+        candidate, weights, built_at = self.candidate, self.candidate_weights, self.candidate_at
+        self.candidate, self.candidate_weights, self.candidate_at = None, [], -1
         if outcome == "keep":
-            self.good, self.good_weights, self.good_at = self.deployed, self.deployed_weights, self.deployed_at
-            self._say(logging.INFO, f"model {self.deployed.model_id} kept: {why}")
+            self.good, self.good_weights, self.good_at = candidate, weights, built_at
+            self._say(logging.INFO, f"model {candidate.model_id} kept: {why}")
+            self.offer(self.good, self.reason)
             return
-        bad = self.deployed.model_id
         self.counters["rollbacks"] += 1
-        self.deployed, self.deployed_weights, self.deployed_at = self.good, self.good_weights, self.good_at
+        self.last_candidate = self.counters["updates"]   # the next candidate gets swap_every updates from here
         # Back to the good weights; Adam's moments stay: zeroing them without restarting the bias
         # correction would make the next steps about 3x larger, not smaller.
         for group in (self.learner.online, self.learner.target):
             for (w, b), (gw, gb) in zip(group, self.good_weights, strict=False):
                 w[...], b[...] = gw, gb
-        self._say(logging.WARNING, f"rolled back {bad} -> {self.good.model_id}: {why}")
+        self._say(logging.WARNING, f"rolled back {candidate.model_id} -> {self.good.model_id}: {why}")
         self.offer(self.good, self.reason)
 
     def _say(self, level: int, text: str) -> None:
@@ -242,15 +267,16 @@ class LearningCore:
         online = self.shadow.get_state()
         watch_arrays, watch_meta = self.watch.get_state()
         online.update(watch_arrays)
-        for name, weights in (("deployed", self.deployed_weights), ("good", self.good_weights)):
-            for i, (w, b) in enumerate(weights):
+        for name, weights in (("good", self.good_weights), ("candidate", self.candidate_weights)):
+            for i, (w, b) in enumerate(weights):     # no candidate weights outside a trial
                 online[f"{name}.fc{i}.weight"], online[f"{name}.fc{i}.bias"] = w.copy(), b.copy()
         if self.prev_state is not None:
             online["prev_state"] = self.prev_state.copy()
         meta = {"version": STATE_VERSION, "counters": dict(self.counters), "last_candidate": self.last_candidate,
                 "rng": self.rng.bit_generator.state, "prev_action": self.prev_action,
-                "prev_vetoed": self.prev_vetoed, "deployed_at": self.deployed_at, "good_at": self.good_at,
-                "watch": watch_meta, "reason": self.reason}
+                "prev_vetoed": self.prev_vetoed, "prev_model": self.prev_model, "good_at": self.good_at,
+                "candidate_at": None if self.candidate is None else self.candidate_at, "watch": watch_meta,
+                "reason": self.reason}
         return {"learner": self.learner.get_state(), "replay": self.replay.get_state(), "online": online}, meta
 
     def set_state(self, groups: dict[str, dict[str, np.ndarray]], meta: dict[str, Any], exact: bool) -> None:
@@ -267,17 +293,24 @@ class LearningCore:
         shadow.set_state(online)
         watch = PerformanceWatch(self.config.swap)
         watch.set_state(online, meta["watch"])
-        models = {name: self._rebuilt(name, online, int(meta[f"{name}_at"])) for name in ("deployed", "good")}
+        good = self._rebuilt("good", online, int(meta["good_at"]))
+        on_trial = meta["candidate_at"] is not None
+        if on_trial != watch.on_trial:
+            raise ValueError(f"candidate_at = {meta['candidate_at']!r} with a trial {'' if watch.on_trial else 'not '}"
+                             "running: expected a candidate exactly while a trial runs")
+        candidate = self._rebuilt("candidate", online, int(meta["candidate_at"])) if on_trial else None
         rng = np.random.default_rng()
         rng.bit_generator.state = meta["rng"]
         counters = {k: int(meta["counters"][k]) for k in self.counters}
         self.replay, self.learner, self.shadow, self.watch, self.rng = replay, learner, shadow, watch, rng
-        (self.deployed, self.deployed_weights), (self.good, self.good_weights) = models["deployed"], models["good"]
-        self.deployed_at, self.good_at = int(meta["deployed_at"]), int(meta["good_at"])
+        (self.good, self.good_weights), self.good_at = good, int(meta["good_at"])
+        self.candidate, self.candidate_weights = (None, []) if candidate is None else candidate
+        self.candidate_at = -1 if candidate is None else int(meta["candidate_at"])
         self.counters, self.last_candidate, self.reason = counters, int(meta["last_candidate"]), str(meta["reason"])
         if exact:
             self.prev_action = None if meta["prev_action"] is None else int(meta["prev_action"])
             self.prev_vetoed = bool(meta["prev_vetoed"])
+            self.prev_model = None if meta["prev_model"] is None else str(meta["prev_model"])
             self.prev_state = online["prev_state"].copy() if "prev_state" in online else None
         else:
             self.prev_action, self.prev_state = None, None

@@ -1,12 +1,11 @@
-"""Safe swap of learned weights (docs/online_learning.md): candidate ONNX model, checks, and the rollback watch.
+"""Safe swap of learned weights (docs/online_learning.md): candidate ONNX model, checks, the trial's settings.
 
 A candidate is the learner's weights as an ONNX graph with the metadata of docs/design.md §6 (a new
 model id, the base model's contract and speeds, a fresh probe), loaded through the same
 `QPolicy.from_model` checks as a model file. Then a shadow evaluation on recent transitions:
 the candidate's Q-values must be finite and within a bound, and its TD error on them not far
-above the deployed model's. Only then is it offered to the control thread. After a swap,
-`PerformanceWatch` compares the running performance of the new model with the window before
-it, and asks for a rollback to the last good model when it fell past a threshold.
+above the deployed model's. Only then is it offered to the control thread, for a trial
+(controller/learning/trial.py) that keeps it only if it is clearly no worse than the last good model.
 """
 
 from __future__ import annotations
@@ -14,9 +13,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections import deque
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -30,28 +28,45 @@ Weights = list[tuple[np.ndarray, np.ndarray]]
 
 @dataclass(frozen=True)
 class SwapConfig:
-    """Bounds of the shadow evaluation and the rollback thresholds (docs/online_learning.md)."""
+    """Bounds of the shadow evaluation and the trial of a swapped-in model (docs/online_learning.md)."""
     shadow_size: int = 256              # recent transitions the candidate is evaluated on
     max_abs_q: float | None = None      # None: 1.5 x the largest |reward| / (1 - gamma), the return's bound
     td_ratio: float = 2.0               # candidate's mean |TD error| <= td_ratio x the deployed one's ...
     td_floor: float = 0.25              # ... or this, whichever is larger (a near-zero TD error is no bar)
-    window: int = 300                   # transitions (60 s at 5 Hz) before and after a swap
-    reward_drop: float = 0.15           # mean reward per step: rollback when it falls by more
+    # The trial (controller/learning/trial.py): candidate and last good model take turns at driving.
+    block: int = 10                     # transitions per turn (2 s at 5 Hz)
+    trial: int = 3000                   # transitions of the whole trial, both models (10 min at 5 Hz)
+    margin: float = 0.05                # reward per step: a candidate worse by this much is to be rolled back
+    keep_z: float = 1.28                # kept only if mean difference - keep_z x its standard error > -margin
+    early_after: int = 600              # transitions before the early rollback may fire ...
+    early_z: float = 3.0                # ... when mean difference + early_z x its standard error < 0
     veto_rise: float = 0.10             # share of steps vetoed by the shield: rollback when it rises by more
-    collision_rise: int = 2             # contacts in the window: rollback when more than this many extra
+    collision_rise: int = 2             # contacts in the trial: rollback when the candidate has more than this
+                                        # many more than the last good model
 
     def __post_init__(self) -> None:
-        for name in ("shadow_size", "window", "collision_rise"):
+        for name in ("shadow_size", "block", "trial", "early_after", "collision_rise"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "collision_rise" else 1):
-                raise ValueError(f"SwapConfig.{name} = {value!r}: expected an integer >= "
-                                 f"{0 if name == 'collision_rise' else 1}")
-        for name in ("td_ratio", "td_floor", "reward_drop", "veto_rise"):
+            low = 0 if name == "collision_rise" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"SwapConfig.{name} = {value!r}: expected an integer >= {low}")
+        for name in ("td_ratio", "td_floor", "margin", "keep_z", "early_z", "veto_rise"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
+                                                                                      and value > 0):
                 raise ValueError(f"SwapConfig.{name} = {value!r}: expected a finite number > 0")
         if self.max_abs_q is not None and not (math.isfinite(self.max_abs_q) and self.max_abs_q > 0):
             raise ValueError(f"SwapConfig.max_abs_q = {self.max_abs_q!r}: expected None or a finite number > 0")
+        if self.trial % (2 * self.block) or self.trial < 4 * self.block:
+            raise ValueError(f"SwapConfig.trial = {self.trial}: expected a multiple of 2 x block "
+                             f"({2 * self.block}), at least two pairs of turns ({4 * self.block})")
+        if self.early_after > self.trial:
+            raise ValueError(f"SwapConfig.early_after = {self.early_after}: expected <= trial ({self.trial})")
+
+    @property
+    def pairs(self) -> int:
+        """Turns of the candidate in a trial, each followed by one of the last good model."""
+        return self.trial // (2 * self.block)
 
 
 def candidate_metadata(weights: Weights, base: ModelMetadata, contract: ExpectedContract,
@@ -126,78 +141,3 @@ def try_candidate(weights: Weights, deployed: QPolicy, base: ModelMetadata, cont
         return None, f"candidate {candidate.model_id} refused: {shadow.reason}"
     return candidate, (f"candidate {candidate.model_id}: max |Q| {shadow.max_abs_q:.3g}, TD error "
                        f"{shadow.td_error:.3g} (deployed {shadow.deployed_td_error:.3g})")
-
-
-class Window(NamedTuple):
-    reward: float         # mean per transition
-    veto_share: float
-    collisions: int
-
-
-def summarise(rows: list[tuple[float, bool, bool]]) -> Window:
-    rewards = [r for r, _, _ in rows]
-    return Window(float(np.mean(rewards)) if rewards else 0.0,
-                  float(np.mean([v for _, v, _ in rows])) if rows else 0.0, sum(c for _, _, c in rows))
-
-
-def regression(before: Window, after: Window, cfg: SwapConfig) -> str | None:
-    """Why the model after a swap is worse than the one before, or None."""
-    if before.reward - after.reward > cfg.reward_drop:
-        return f"reward per step fell {before.reward:.3f} -> {after.reward:.3f} (more than {cfg.reward_drop:g})"
-    if after.veto_share - before.veto_share > cfg.veto_rise:
-        return f"shield vetoes rose {before.veto_share:.1%} -> {after.veto_share:.1%} of steps"
-    if after.collisions - before.collisions > cfg.collision_rise:
-        return f"contacts per window rose {before.collisions} -> {after.collisions}"
-    return None
-
-
-class PerformanceWatch:
-    """The last `window` transitions, and, after a swap, the window before it to compare with."""
-
-    def __init__(self, cfg: SwapConfig) -> None:
-        self.cfg = cfg
-        self.recent: deque[tuple[float, bool, bool]] = deque(maxlen=cfg.window)
-        self.baseline: Window | None = None     # set while a swapped-in model is on trial
-        self.since_swap = 0
-
-    @property
-    def on_trial(self) -> bool:
-        return self.baseline is not None
-
-    @property
-    def ready_for_swap(self) -> bool:
-        """A full window of the current model to compare a new one against, and no trial running."""
-        return not self.on_trial and len(self.recent) == self.cfg.window
-
-    def record(self, reward: float, vetoed: bool, collision: bool) -> None:
-        self.recent.append((reward, vetoed, collision))
-        self.since_swap += 1
-
-    def swapped(self) -> None:
-        self.baseline = summarise(list(self.recent))
-        self.recent.clear()
-        self.since_swap = 0
-
-    def verdict(self) -> tuple[str, str] | None:
-        """("keep", why) or ("rollback", why) once the trial window is full; None before."""
-        if self.baseline is None or len(self.recent) < self.cfg.window:
-            return None
-        after = summarise(list(self.recent))
-        why = regression(self.baseline, after, self.cfg)
-        before, self.baseline = self.baseline, None
-        if why is None:
-            return "keep", f"reward per step {before.reward:.3f} -> {after.reward:.3f}"
-        self.recent.clear()   # the rolled-back model starts a fresh window
-        return "rollback", why
-
-    def get_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        rows = np.array(list(self.recent), dtype=np.float64).reshape(-1, 3)
-        baseline = None if self.baseline is None else list(self.baseline)
-        return {"watch_recent": rows}, {"baseline": baseline, "since_swap": self.since_swap}
-
-    def set_state(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
-        rows = np.asarray(arrays["watch_recent"], dtype=np.float64).reshape(-1, 3)
-        self.recent = deque(((float(r), bool(v), bool(c)) for r, v, c in rows), maxlen=self.cfg.window)
-        b = meta["baseline"]
-        self.baseline = None if b is None else Window(float(b[0]), float(b[1]), int(b[2]))
-        self.since_swap = int(meta["since_swap"])

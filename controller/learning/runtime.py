@@ -134,7 +134,7 @@ class OnlineRuntime:
         assert sample is not None
         if sample.learning or self._was_learning:
             state = None if sample.frame is None else controller.stack.state * self._scale
-            self._submit(("sample", sample, state))
+            self._submit(("sample", sample, state, controller.policy.model_id))   # the model that drove
         if self._last_periodic is None:
             self._last_periodic = now
         if self.store is not None:
@@ -201,11 +201,11 @@ class OnlineRuntime:
         if kind == "save":
             self._save(item[1], item[2])
             return
-        _, sample, state = item
+        _, sample, state, model_id = item
         if self.status["failed"].startswith("learner"):
             return
         try:
-            self.core.on_sample(sample, state, update=backlog <= self.config.max_backlog)
+            self.core.on_sample(sample, state, update=backlog <= self.config.max_backlog, model_id=model_id)
         except Exception as error:
             self.status["failed"] = f"learner stopped: {type(error).__name__}: {error}"
             self.log.exception("online learning stopped; driving on with model %s", self.core.deployed.model_id)

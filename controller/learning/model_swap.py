@@ -35,6 +35,7 @@ class SwapConfig:
     td_floor: float = 0.25              # ... or this, whichever is larger (a near-zero TD error is no bar)
     # The trial (controller/learning/trial.py): candidate and last good model take turns at driving.
     block: int = 10                     # transitions per turn (2 s at 5 Hz)
+    washout: int = 0                    # transitions at the start of each turn that are not scored
     trial: int = 3000                   # transitions of the whole trial, both models (10 min at 5 Hz)
     margin: float = 0.05                # reward per step: a candidate worse by this much is to be rolled back
     keep_z: float = 1.28                # kept only if mean difference - keep_z x its standard error > -margin
@@ -45,9 +46,9 @@ class SwapConfig:
                                         # many more than the last good model
 
     def __post_init__(self) -> None:
-        for name in ("shadow_size", "block", "trial", "early_after", "collision_rise"):
+        for name in ("shadow_size", "block", "washout", "trial", "early_after", "collision_rise"):
             value = getattr(self, name)
-            low = 0 if name == "collision_rise" else 1
+            low = 0 if name in ("washout", "collision_rise") else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"SwapConfig.{name} = {value!r}: expected an integer >= {low}")
         for name in ("td_ratio", "td_floor", "margin", "keep_z", "early_z", "veto_rise"):
@@ -60,6 +61,8 @@ class SwapConfig:
         if self.trial % (2 * self.block) or self.trial < 4 * self.block:
             raise ValueError(f"SwapConfig.trial = {self.trial}: expected a multiple of 2 x block "
                              f"({2 * self.block}), at least two pairs of turns ({4 * self.block})")
+        if self.washout >= self.block:
+            raise ValueError(f"SwapConfig.washout = {self.washout}: expected < block ({self.block})")
         if self.early_after > self.trial:
             raise ValueError(f"SwapConfig.early_after = {self.early_after}: expected <= trial ({self.trial})")
 

@@ -96,8 +96,11 @@ class PerformanceWatch:
         turn = self.turn if arm == self.driving else self.turn - 1
         if turn < 0:
             return False
-        self.sums[turn // 2, arm] += reward
-        self.counts[turn // 2, arm] += 1
+        # The first `washout` transitions of a turn are scored for neither model: what happens in
+        # them is still mostly the previous model's doing (where it left the robot).
+        if arm != self.driving or self.in_turn >= self.cfg.washout:
+            self.sums[turn // 2, arm] += reward
+            self.counts[turn // 2, arm] += 1
         self.vetoes[arm] += bool(vetoed)
         self.contacts[arm] += bool(collision)
         if arm != self.driving:

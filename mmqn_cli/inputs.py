@@ -26,14 +26,18 @@ def require(*modules: str) -> None:
 def check_model(path: Path, flag: str, memory_frames: int | None = 5) -> Any:
     """The controller's load-time check (controller.policy.onnx_policy.QPolicy.load: the file,
     its graph, its metadata against the contract, the probe on onnxruntime), for the contract
-    of `memory_frames`, or of the model's own memory size if None. Returns the metadata."""
+    of `memory_frames`, or of the model's own memory size if None, and of the model's own place
+    input. Returns the metadata."""
     from controller.core.config import ControllerConfig
     from controller.policy.contract import declared_metadata
     from controller.policy.onnx_policy import QPolicy
 
     try:
-        memory = declared_metadata(path).memory_frames if memory_frames is None else memory_frames
-        return QPolicy.load(path, ControllerConfig(memory_frames=memory).expected_contract()).metadata
+        declared = declared_metadata(path)
+        memory = declared.memory_frames if memory_frames is None else memory_frames
+        # the place input is the model's own (the node takes it from the file too)
+        config = ControllerConfig(memory_frames=memory, place_input=declared.place)
+        return QPolicy.load(path, config.expected_contract()).metadata
     except UserInputError as error:   # ModelError names the file; say which option gave it
         message = str(error) if str(path) in str(error) else f"{path}: {error}"
         raise UserInputError(f"{flag} {message}") from None

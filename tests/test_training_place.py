@@ -212,3 +212,25 @@ def test_bad_place_and_validation_flags_are_one_clear_line(args, needle, tmp_pat
     assert out.returncode == 2, out.stdout + out.stderr
     assert needle in out.stderr and "Traceback" not in out.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_the_in_process_harnesses_feed_a_place_model_drifted_odometry(place_run, tmp_path):
+    """mmqn eval --long-run and mmqn adapt drive Controller.step in process: a model with a place
+    input must get odometry there (else it would see zeros all run)."""
+    from controller.core.controller import Controller
+    from training.long_run import drive
+
+    export(place_run, tmp_path / "p.onnx")
+    config = ControllerConfig(place_input=PLACE)
+    policy = QPolicy.load(tmp_path / "p.onnx", config.expected_contract())
+    env = ExplorationEnv(EnvConfig(families=("rooms",), map_seeds=range(10040, 10041), max_episode_steps=60))
+    try:
+        env.reset(seed=3)
+        controller = Controller(config, policy, np.random.default_rng(0), env.world.time)
+        odom = OdomDrift(OdomDriftConfig(), env.world.pose(), env.world.time, np.random.default_rng(1))
+        drive(env.world, controller, 40, np.random.default_rng(2), env.coverage, odom)
+        feed = controller.place_feed
+        assert feed is not None and feed.crop.max() > 0.0 and feed.driven_m >= 0.0
+        assert "zeros" not in str(controller.diagnostics(env.world.time).get("place_input", ""))
+    finally:
+        env.close()

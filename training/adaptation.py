@@ -29,7 +29,7 @@ from controller.learning.learning_core import OnlineConfig
 from controller.learning.reward import RewardConfig, trained_reward
 from controller.learning.runtime import OnlineRuntime
 from controller.perception.readings import BatteryReading, DepthReading, RangeReading, Readings
-from controller.policy.contract import check_model_file
+from controller.policy.contract import check_model_file, declared_metadata
 from controller.policy.model_file import read_weights
 from controller.policy.onnx_policy import QPolicy
 from controller.validation import write_atomic
@@ -37,6 +37,7 @@ from hil_sim.world.config import MovingObstacles, WorldConfig
 from hil_sim.world.env import EnvConfig, ExplorationEnv, decode_ir
 from hil_sim.world.grid import MapConfig
 from hil_sim.world.maps import HELDOUT_SEEDS
+from hil_sim.world.odometry import OdomDrift, OdomDriftConfig
 
 ARMS = ("frozen", "frozen_eps", "online")
 FAMILIES = ("rooms", "cluttered", "paper", "corridors", "dead_ends")
@@ -91,7 +92,8 @@ def run_arm(arm: str, seed: int, cfg: AdaptConfig) -> dict[str, Any]:
         raise ValueError(f"arm = {arm!r}: expected one of {ARMS}")
     learning = arm == "online"
     config = ControllerConfig(learning=learning, epsilon=None if learning else
-                              (cfg.explore_epsilon if arm == "frozen_eps" else 0.0))
+                              (cfg.explore_epsilon if arm == "frozen_eps" else 0.0),
+                              place_input=declared_metadata(cfg.model).place)
     contract = config.expected_contract()
     policy = QPolicy.load(cfg.model, contract)
     weights = read_weights(check_model_file(cfg.model, contract)[0])
@@ -103,13 +105,19 @@ def run_arm(arm: str, seed: int, cfg: AdaptConfig) -> dict[str, Any]:
     started = time.perf_counter()
     try:
         obs, _ = env.reset(seed=seed)
+        # a model with a place input is fed the odometry a Kobuki-class driver would publish
+        odom = None if config.place_input is None else OdomDrift(OdomDriftConfig(), env.world.pose(), 0.0,
+                                                                 np.random.default_rng(2000 + seed))
         controller = Controller(config, policy, np.random.default_rng(1000 + seed), 0.0)
         runtime = OnlineRuntime(online, config, policy, weights, synchronous=True)
         runtime.attach(controller)
         rows = np.zeros((cfg.steps, 5), dtype=np.float64)   # reward, new contact, vetoed, forward, in contact
         not_policy = 0
         for k in range(cfg.steps):
-            command = runtime.step(readings_of(obs, k * period, ir_max), k * period)
+            readings = readings_of(obs, k * period, ir_max)
+            if odom is not None:
+                readings = replace(readings, odom=odom.reading(k * period, env.world.pose()))
+            command = runtime.step(readings, k * period)
             action = command.action
             if action is None:      # never expected here (no faults, battery full): counted
                 not_policy, action = not_policy + 1, LEFT

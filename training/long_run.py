@@ -20,9 +20,11 @@ import numpy as np
 from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
 from controller.perception.readings import BatteryReading, BumperReading, DepthReading, RangeReading, Readings
+from controller.policy.contract import declared_metadata
 from controller.policy.onnx_policy import QPolicy
 from hil_sim.world.env import ALL_FAMILIES, EnvConfig, ExplorationEnv
 from hil_sim.world.maps import HELDOUT_SEEDS
+from hil_sim.world.odometry import OdomDrift, OdomDriftConfig
 
 
 @dataclass(frozen=True)
@@ -82,15 +84,17 @@ class MapRun:
 
 
 def drive(world: Any, controller: Controller, steps: int, rng: np.random.Generator,
-          coverage: Any = None) -> tuple[Contact, ...]:
+          coverage: Any = None, odom: OdomDrift | None = None) -> tuple[Contact, ...]:
     """Close the loop for `steps` control periods: the world's sensors (battery held full) into
     Controller.step, its velocity command into the world. The distinct contacts, with where the
-    body touched. `world`: a hil_sim.world.physics.World; `coverage`: a CoverageTracker or None."""
+    body touched. `world`: a hil_sim.world.physics.World; `coverage`: a CoverageTracker or None;
+    `odom`: the drift model whose odometry readings to add (a model with a place input), or None."""
     contacts = []
     for _ in range(steps):
         t = world.time
         readings = Readings(DepthReading(world.depth(rng), t), RangeReading(world.ir(rng), t),
-                            BatteryReading(1.0, False, -1.0, t), None, BumperReading(world.bumper, t))
+                            BatteryReading(1.0, False, -1.0, t), None, BumperReading(world.bumper, t),
+                            None if odom is None else odom.reading(t, world.pose()))
         command = controller.step(readings, t)
         outcome = world.step(command.linear, command.angular)
         x, y, _ = world.pose()
@@ -105,14 +109,17 @@ def drive(world: Any, controller: Controller, steps: int, rng: np.random.Generat
 def run_map(model: Path, family: str, map_seed: int, cfg: LongRunConfig,
             config: ControllerConfig | None = None) -> MapRun:
     """The controller on one map for cfg.steps control periods, from the env's seeded start."""
-    config = config or ControllerConfig()
+    config = config or ControllerConfig(place_input=declared_metadata(model).place)
     policy = QPolicy.load(model, config.expected_contract())
     env = ExplorationEnv(EnvConfig(families=(family,), map_seeds=range(map_seed, map_seed + 1),
                                    max_episode_steps=cfg.steps))
     try:
         env.reset(seed=cfg.seed + map_seed, options={"family": family, "map_seed": map_seed})
         controller = Controller(config, policy, np.random.default_rng(cfg.seed + map_seed + 1), env.world.time)
-        contacts = drive(env.world, controller, cfg.steps, np.random.default_rng(cfg.seed + map_seed), env.coverage)
+        odom = None if config.place_input is None else OdomDrift(OdomDriftConfig(), env.world.pose(), env.world.time,
+                                                                 np.random.default_rng(cfg.seed + map_seed + 2))
+        contacts = drive(env.world, controller, cfg.steps, np.random.default_rng(cfg.seed + map_seed), env.coverage,
+                         odom)
         return MapRun(family, map_seed, cfg.steps, env.coverage.coverage, contacts, controller.vetoes)
     finally:
         env.close()

@@ -26,6 +26,7 @@ import numpy as np
 from controller import validation
 from controller.errors import UserInputError
 from controller.geometry import wrap_angle
+from controller.perception.readings import OdomReading
 
 Pose = tuple[float, float, float]        # x, y (m), yaw (rad)
 ORIGIN: Pose = (0.0, 0.0, 0.0)
@@ -170,6 +171,12 @@ class OdomDrift:
         """The integrated pose moves `metres` sideways (+ = the robot's left, REP 103) at once,
         and integrates on from there: a glitch no wheel could make."""
         self.pose = compose(self.pose, (0.0, metres, 0.0))
+
+    def reading(self, t: float, true_pose: Pose) -> OdomReading:
+        """advance() to `true_pose` at sim time t, as the core's odometry reading stamped t: what
+        the in-process harnesses (mmqn eval --long-run, mmqn adapt) give a model with a place input."""
+        x, y, yaw = self.advance(t, true_pose)
+        return OdomReading(x, y, yaw, self.linear, self.angular, t)
 
     def in_map(self, pose: Pose | None = None) -> Pose:
         """An odom-frame pose (default: the current one) in the map frame, through the origin."""

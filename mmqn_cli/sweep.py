@@ -17,6 +17,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds (>= 3 for a band)")
     parser.add_argument("--steps", type=int, default=100_000, help="training steps per run")
     parser.add_argument("--out", type=Path, default=Path("runs/sweep"), help="sweep directory")
+    parser.add_argument("--no-turn-commitment", action="store_true",
+                        help="train without the turn commitment (is it what removes the trap memory helps in?)")
+    parser.add_argument("--place-cells", type=int, default=0,
+                        help="a place input of N x N visit cells for every run (0: frames only, the paper's)")
+    parser.add_argument("--visit-reward", type=float, default=0.0,
+                        help="the reward for ground new to the place memory (needs --place-cells)")
     parser.add_argument("--plot-only", action="store_true", help="only summarise and plot the runs already there")
     parser.add_argument("--no-progress", action="store_true")
 
@@ -43,7 +49,8 @@ def main(args: argparse.Namespace) -> int:
         require("torch")     # the train extra: missing, it is the first thing said
     from training.sweep import final_table, plot_figure6, run_sweep, summarise
 
-    base = train_config(total_steps=args.steps)  # validates the step count
+    base = train_config(total_steps=args.steps, turn_commitment=not args.no_turn_commitment,
+                        place_cells=args.place_cells, visit_reward=args.visit_reward)  # validated here
     for m in args.memory:
         train_config(memory_frames=m)            # and every memory size, before any work
     if len(set(args.seeds)) != len(args.seeds) or any(s < 0 for s in args.seeds):

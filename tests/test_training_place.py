@@ -234,3 +234,12 @@ def test_the_in_process_harnesses_feed_a_place_model_drifted_odometry(place_run,
         assert "zeros" not in str(controller.diagnostics(env.world.time).get("place_input", ""))
     finally:
         env.close()
+
+
+def test_the_sweep_takes_the_place_and_commitment_variants(tmp_path):
+    from tests.test_cli import mmqn
+
+    bad = mmqn("sweep", "--visit-reward", "1.0", "--memory", "0", "--seeds", "0", "--steps", "10",
+               "--out", str(tmp_path / "s"))
+    assert bad.returncode == 2 and "visit_reward" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "s" / "m0_s0").exists()

@@ -25,5 +25,6 @@ def main(args: argparse.Namespace) -> int:
     report = export(args.run, out)
     print(f"wrote {report.path} ({report.model_id})")
     print(f"parity torch vs onnxruntime: max abs {report.random_max_abs:.2e} on random states, "
-          f"{report.recorded_max_abs:.2e} on recorded states ({report.states_checked} states, limit 1e-5)")
+          f"{report.recorded_max_abs:.2e} on recorded states ({report.states_checked} states, "
+          f"limit {report.limit:.2g})")
     return 0

@@ -16,7 +16,7 @@ import pytest
 
 from controller.learning.learning_core import OnlineConfig
 from controller.learning.model_swap import SwapConfig
-from controller.learning.trial import CANDIDATE, GOOD, PerformanceWatch, paired
+from controller.learning.trial import CANDIDATE, GOOD, PerformanceWatch, paired, replay_stream
 from tests.controller_fixtures import write_model
 from tests.test_resume_exact import CONFIG, ToyWorld, run, start
 
@@ -30,18 +30,6 @@ def streams() -> np.ndarray:
         return data["rewards"].astype(np.float64) / 10.0     # stored as int8 tenths
 
 
-def replay(stream: np.ndarray, loss: float, cfg: SwapConfig) -> tuple[str, str, int]:
-    watch = PerformanceWatch(cfg)
-    watch.swapped()
-    for k, r in enumerate(stream[: cfg.trial]):
-        arm = watch.driving
-        watch.record(float(r) - (loss if arm == CANDIDATE else 0.0), False, False, arm)
-        verdict = watch.verdict()
-        if verdict is not None:
-            return (*verdict, k + 1)
-    raise AssertionError("the trial never ended")
-
-
 def test_the_streams_are_as_noisy_as_the_robots_reward(streams):
     """A 0.05 loss is far inside what two 300-step windows of one model differ by: the old gate's blind spot."""
     assert streams.shape == (10, 8000) and set(np.unique(streams)) == {-2.0, -1.0, -0.1, 0.2}
@@ -53,25 +41,25 @@ def test_the_streams_are_as_noisy_as_the_robots_reward(streams):
 
 def test_a_candidate_worse_by_0_05_per_step_is_rolled_back(streams):
     cfg = SwapConfig()
-    verdicts = [replay(s[t:], 0.05, cfg) for s in streams for t in OFFSETS]
+    verdicts = [replay_stream(s[t:], 0.05, cfg) for s in streams for t in OFFSETS]
     rolled_back = [v for v in verdicts if v[0] == "rollback"]
-    assert len(rolled_back) >= 0.9 * len(verdicts), [why for outcome, why, _ in verdicts if outcome == "keep"]
-    assert all(steps <= cfg.trial for _, _, steps in rolled_back)
+    assert len(rolled_back) >= 0.9 * len(verdicts), [why for outcome, _, why in verdicts if outcome == "keep"]
+    assert all(steps <= cfg.trial for _, steps, _ in rolled_back)
 
 
 def test_an_equal_candidate_is_kept(streams):
     cfg = SwapConfig()
-    verdicts = [replay(s[t:], 0.0, cfg) for s in streams for t in OFFSETS]
+    verdicts = [replay_stream(s[t:], 0.0, cfg) for s in streams for t in OFFSETS]
     kept = [v for v in verdicts if v[0] == "keep"]
-    assert len(kept) >= 0.8 * len(verdicts), [why for outcome, why, _ in verdicts if outcome == "rollback"]
-    assert all(steps == cfg.trial for _, _, steps in kept), "kept only at the trial's end"
+    assert len(kept) >= 0.8 * len(verdicts), [why for outcome, _, why in verdicts if outcome == "rollback"]
+    assert all(steps == cfg.trial for _, steps, _ in kept), "kept only at the trial's end"
 
 
 def test_a_much_worse_candidate_is_rolled_back_at_the_first_look(streams):
     cfg = SwapConfig()
-    verdicts = [replay(s[t:], 0.3, cfg) for s in streams for t in OFFSETS]
+    verdicts = [replay_stream(s[t:], 0.3, cfg) for s in streams for t in OFFSETS]
     assert all(outcome == "rollback" and "clearly worse" in why and steps == cfg.early_after
-               for outcome, why, steps in verdicts), verdicts
+               for outcome, steps, why in verdicts), verdicts
 
 
 def test_paired_difference_and_its_error():

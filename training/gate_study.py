@@ -30,7 +30,7 @@ from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
 from controller.learning.model_swap import SwapConfig, build_candidate
 from controller.learning.reward import trained_reward
-from controller.learning.trial import CANDIDATE, PerformanceWatch
+from controller.learning.trial import replay_stream
 from controller.policy.contract import check_model_file
 from controller.policy.model_file import read_weights
 from controller.policy.onnx_policy import PolicyConfig, QPolicy
@@ -53,19 +53,6 @@ def load(path: Path) -> np.ndarray:
         return data["rewards"].astype(np.float64) / SCALE
 
 
-def trial(stream: np.ndarray, loss: float, cfg: SwapConfig) -> tuple[str, int, str]:
-    """(outcome, transitions until the verdict, why) of one trial on `stream` from its start."""
-    watch = PerformanceWatch(cfg)
-    watch.swapped()
-    for k, r in enumerate(stream[: cfg.trial]):
-        arm = watch.driving
-        watch.record(float(r) - (loss if arm == CANDIDATE else 0.0), False, False, arm)
-        verdict = watch.verdict()
-        if verdict is not None:
-            return verdict[0], k + 1, verdict[1]
-    raise ValueError(f"a stream of {len(stream)} steps: expected at least trial = {cfg.trial}")
-
-
 def replay(streams: np.ndarray, cfg: SwapConfig, losses: tuple[float, ...] = (0.0, 0.03, 0.05, 0.1, 0.2),
            stride: int = 500) -> list[dict[str, float]]:
     """Per loss: the share of trials rolled back (new gate and old) and the transitions to a rollback."""
@@ -73,7 +60,7 @@ def replay(streams: np.ndarray, cfg: SwapConfig, losses: tuple[float, ...] = (0.
     starts = range(300, len(line) - max(cfg.trial, 300) + 1, stride)
     rows = []
     for loss in losses:
-        verdicts = [trial(line[t:], loss, cfg) for t in starts]
+        verdicts = [replay_stream(line[t:], loss, cfg) for t in starts]
         steps = [k for outcome, k, _ in verdicts if outcome == "rollback"]
         old = [line[t - 300:t].mean() - (line[t:t + 300].mean() - loss) > 0.15 for t in starts]
         rows.append({"loss": loss, "trials": len(verdicts), "rolled_back": len(steps) / len(verdicts),

@@ -163,3 +163,18 @@ class PerformanceWatch:
                 raise ValueError(f"watch.{name}: expected shape {getattr(self, name).shape}, found {value.shape}")
             getattr(self, name)[...] = value
         self.turn, self.in_turn = int(meta["turn"]), int(meta["in_turn"])
+
+
+def replay_stream(stream: np.ndarray, loss: float, cfg: SwapConfig) -> tuple[str, int, str]:
+    """(outcome, transitions until the verdict, why) of one trial replayed on a recorded reward
+    stream from its start, the candidate's turns paid `loss` less per step (no vetoes, no contacts):
+    how the gate was measured (training/gate_study.py, tests/test_swap_trial.py)."""
+    watch = PerformanceWatch(cfg)
+    watch.swapped()
+    for k, r in enumerate(stream[: cfg.trial]):
+        arm = watch.driving
+        watch.record(float(r) - (loss if arm == CANDIDATE else 0.0), False, False, arm)
+        verdict = watch.verdict()
+        if verdict is not None:
+            return verdict[0], k + 1, verdict[1]
+    raise ValueError(f"a stream of {len(stream)} steps: expected at least trial = {cfg.trial}")

@@ -151,6 +151,50 @@ def test_the_crop_matches_the_definition_along_a_random_drive():
                                        rtol=1e-5, atol=1e-6)
 
 
+def ring_crop(slots: dict[tuple[int, int], tuple[tuple[int, int], float, float, float]], pose: Pose, now: float,
+              driven: float, cfg: VisitConfig) -> np.ndarray:
+    """The ring's definition, slowly: each slot holds its last cell's weight; another cell reads 0."""
+    c, n, out = (cfg.cells - 1) / 2, cfg.ring, np.zeros(cfg.cells * cfg.cells)
+    for r in range(cfg.cells):
+        for k in range(cfg.cells):
+            fwd, left = (c - r) * cfg.cell_m, (c - k) * cfg.cell_m
+            cell = (math.floor((pose.x + math.cos(pose.yaw) * fwd - math.sin(pose.yaw) * left) / cfg.cell_m),
+                    math.floor((pose.y + math.sin(pose.yaw) * fwd + math.cos(pose.yaw) * left) / cfg.cell_m))
+            held, w, t0, d0 = slots.get((cell[0] % n, cell[1] % n), (cell, 0.0, now, driven))
+            w = 0.0 if held != cell else w * math.exp(-math.log(2) * (now - t0) / cfg.half_life_s -
+                                                       (driven - d0) / cfg.drift_m)
+            out[r * cfg.cells + k] = w / (1 + w)
+    return out
+
+
+@pytest.mark.parametrize("cells, ring_factor", [(9, 4), (9, 2), (3, 2), (15, 2)])
+def test_the_crop_matches_the_rings_definition_across_many_rings(cells, ring_factor):
+    """Long legs across the ring (aliased slots, the crop's window moved and rebuilt many times),
+    a resume part-way: every crop reads what the ring holds."""
+    cfg = VisitConfig(cells=cells, ring_factor=ring_factor)
+    m, rng, n = VisitMemory(cfg), np.random.default_rng(cells), cfg.ring
+    slots: dict[tuple[int, int], tuple[tuple[int, int], float, float, float]] = {}
+    x, y, yaw, driven = 0.1, -0.2, 0.0, 0.0
+    for k in range(2500):
+        yaw += rng.normal(0.0, 0.05) if k % 400 else rng.uniform(-3, 3)
+        step = rng.uniform(0.0, 0.3)
+        x, y, driven = x + step * math.cos(yaw), y + step * math.sin(yaw), driven + step
+        pose, now = Pose(x, y, yaw), 0.1 * k
+        m.visit(pose, now, driven)
+        cell = (math.floor(x / cfg.cell_m), math.floor(y / cfg.cell_m))
+        held, w, t0, d0 = slots.get((cell[0] % n, cell[1] % n), (cell, 0.0, now, driven))
+        w = 0.0 if held != cell else w * math.exp(-math.log(2) * (now - t0) / cfg.half_life_s -
+                                                   (driven - d0) / cfg.drift_m)
+        slots[(cell[0] % n, cell[1] % n)] = (cell, w + 1.0, now, driven)
+        if k == 1200:
+            resumed = VisitMemory(cfg)
+            resumed.set_state(m.get_state())
+            m = resumed
+        if k % 7 == 0:
+            np.testing.assert_allclose(m.crop(pose, now, driven), ring_crop(slots, pose, now, driven, cfg),
+                                       rtol=1e-5, atol=1e-6, err_msg=f"step {k}")
+
+
 def test_an_aliased_slot_reads_as_unvisited_and_is_overwritten():
     m = memory()
     span = m.config.ring * m.config.cell_m            # 32 m: the same slot
@@ -242,3 +286,14 @@ def test_set_state_refuses_bad_state_and_changes_nothing(change, message):
     with pytest.raises(ValueError, match=re.escape(message)):
         m.set_state(damaged(change))
     assert all(np.array_equal(before[k], m.get_state()[k]) for k in before)
+
+
+def test_step_is_visit_then_crop():
+    a, b, rng = memory(), memory(), np.random.default_rng(4)
+    for k in range(200):
+        pose, now, driven = Pose(*rng.uniform(-3, 3, 2), rng.uniform(-3, 3)), 0.1 * k, 0.05 * k
+        weight, crop = a.step(pose, now, driven)
+        assert weight == b.visit(pose, now, driven)
+        assert np.array_equal(crop, b.crop(pose, now, driven))
+    with pytest.raises(ValueError, match="expected finite"):
+        a.step(Pose(math.nan, 0.0, 0.0), 30.0, 10.0)

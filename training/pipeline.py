@@ -90,8 +90,7 @@ class ObservationPipeline:
     def _visit(self) -> None:
         assert self.visits is not None and self._odom is not None
         odom = Pose(*self._odom.pose)
-        self.visit_weight = self.visits.visit(odom, self._t, self._driven)
-        self._crop = self.visits.crop(odom, self._t, self._driven)
+        self.visit_weight, self._crop = self.visits.step(odom, self._t, self._driven)
 
     @property
     def place(self) -> np.ndarray | None:

@@ -15,8 +15,8 @@ order:
 3. a break of the odom frame since the last step (the tracker's `breaks` moved: a reset, an
    adopted jump, a silence, a freeze) resets the visit memory, since the remembered cells no
    longer join up with the frame; the odometer skips the jump;
-4. with a pose: the odometer adds the distance from the last pose fed, then visit() and crop()
-   at the pose, as training's ObservationPipeline does (visit, then crop, at the same pose);
+4. with a pose: the odometer adds the distance from the last pose fed, then VisitMemory.step
+   (visit, then crop, at the same pose), as training's ObservationPipeline does;
    without one: zeros, no visit, and `state` says so (diagnostics; the node warns once a spell).
 
 The memory is kept in checkpoints: exactly on a resume, and on a real restart too, as the trail
@@ -77,8 +77,7 @@ class PlaceFeed:
         try:
             driven = self.driven_m + (0.0 if self._last is None else
                                       math.hypot(pose.x - self._last.x, pose.y - self._last.y))
-            weight = self.visits.visit(pose, now, driven)
-            crop = self.visits.crop(pose, now, driven)
+            weight, crop = self.visits.step(pose, now, driven)
         except ValueError as error:   # odometry beyond 1000 km, a non-finite clock: a fault, not a place
             self._last = None
             return self._no_input(f"pose refused ({error}): zeros")

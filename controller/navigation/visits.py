@@ -25,13 +25,22 @@ footprint (at most sqrt(2) * (cells - 1) + 2 cells across) from aliasing itself.
 seen depend on n only through such overwrites, so training and the robot must use the same
 ring_factor (both take VisitConfig's default today; it is not in the model contract).
 
+A crop reads a dense window of the ring, not the ring itself (the control step's cost, docs/design.md
+§8): m x m cells in the odom frame (m = min(n, 4h + 4), h the crop's reach in cells, 32 for 9
+cells), holding each cell's slot value where the slot's key is that cell and 0 where it is not.
+Visits write through to it; it is rebuilt from the ring (vectorised, about every 4.5 m driven at
+9 cells) when the robot's cell comes within h of its edge, and after reset() or set_state(). The
+crop is then one gather with no key check, and the same numbers as the ring's: m <= n, so no two
+window cells share a slot, and a visit that overwrites a slot writes the robot's cell, while the
+cell it displaces lies n cells away, outside the window.
+
 Where it is fed:
 
 - Controller.step (controller/core/place_feed.py): when the model declares a place input
   (ControllerConfig.place_input, which the node reads from the model file), one VisitMemory; each
   step that runs the network, with the fresh pose from PlaceKeeper's OdomTracker and the
-  odometer (metres summed from consecutive poses fed), visit() then crop(), the crop appended
-  after the scaled stack (unscaled: it is already in [0, 1)). Without a fresh pose: zeros, said in
+  odometer (metres summed from consecutive poses fed), step() (visit() then crop()), the crop
+  appended after the scaled stack (unscaled: it is already in [0, 1)). Without a fresh pose: zeros, said in
   diagnostics; reset() on a break of the odom frame (reset, jump, silence, freeze). Its state is in
   the controller's checkpoint (get_state()/set_state() under place_input.).
 - Training: training.pipeline.ObservationPipeline owns a VisitMemory too and feeds it the env's
@@ -118,12 +127,20 @@ class VisitMemory:
         reach = math.ceil(self._limit / config.cell_m) + config.cells
         self._shift = float(n * (reach // n + 1))
         self._offsets = crop_offsets(config.cells)
-        self._slot_weights = np.array([n, 1], dtype=np.int64)
-        self._key_weights = np.array([_KEY_SHIFT, 1], dtype=np.int64)
         self._key = np.empty(n * n, dtype=np.int64)
         self._value = np.empty(n * n, dtype=np.float64)   # weight * exp(its stamp - self._ref)
         self._ref = -math.inf      # the reference stamp of the values
         self._latest = -math.inf   # the latest visit's stamp
+        # The crop's window (module docstring): m x m cells from cell (oi, oj), row-major.
+        self._reach = math.ceil(math.sqrt(2.0) * (config.cells - 1) / 2.0) + 1
+        m = self._m = min(n, 4 * self._reach + 4)
+        rows, cols = np.meshgrid(np.arange(m, dtype=np.int64), np.arange(m, dtype=np.int64), indexing="ij")
+        self._window_cells = (rows.ravel(), cols.ravel())
+        self._window = np.zeros(m * m, dtype=np.float64)
+        self._origin: tuple[int, int] | None = None   # None: rebuild the window at the next crop
+        self._index = np.zeros(3)                     # (m, 1, -(oi * m + oj)): a floored cell -> its index
+        self._transform = np.zeros((3, 3))            # robot-frame cells -> odom-frame cells, and a 1
+        self._transform[2, 2] = 1.0
         self.reset()
 
     def reset(self) -> None:
@@ -131,6 +148,7 @@ class VisitMemory:
         self._key.fill(_EMPTY)
         self._value.fill(0.0)
         self._ref = self._latest = -math.inf
+        self._origin = None
 
     # -- the step ---------------------------------------------------------------------------------
 
@@ -148,29 +166,61 @@ class VisitMemory:
         """One control step at `pose`: the robot's cell, faded to now, gains 1. Returns the cell's
         faded weight before this visit (0 for ground new to the memory): the visit reward's input
         (controller/learning/reward.py, visit_bonus)."""
+        return self._visit(*self._cell(pose, now, driven_m))
+
+    def crop(self, pose: Pose, now: float, driven_m: float) -> np.ndarray:
+        """(cells * cells,) float32 in [0, 1): the faded weights at the centres of a cells x cells
+        grid of cell_m squares centred on the robot, in its frame (row 0 ahead, column 0 left)."""
+        return self._crop(*self._cell(pose, now, driven_m), pose.yaw)
+
+    def step(self, pose: Pose, now: float, driven_m: float) -> tuple[float, np.ndarray]:
+        """visit() then crop() at the same pose, as each control step and training step does, with
+        the input checked once: (the weight before the visit, the crop after it)."""
         x, y, stamp = self._cell(pose, now, driven_m)
+        weight = self._visit(x, y, stamp)
+        return weight, self._crop(x, y, stamp, pose.yaw)
+
+    def _visit(self, x: float, y: float, stamp: float) -> float:
         if stamp - self._ref > REBASE:
-            self._value *= math.exp(self._ref - stamp)   # 0 from -inf: nothing was stored
+            factor = math.exp(self._ref - stamp)   # 0 from -inf: nothing was stored
+            self._value *= factor
+            self._window *= factor
             self._ref = stamp
         scale = math.exp(stamp - self._ref)
         i, j = int(x), int(y)   # crop's centre sample is this same sum, truncated the same way
         slot, key = (i & (self._n - 1)) * self._n + (j & (self._n - 1)), i * _KEY_SHIFT + j
         weight = float(self._value[slot]) / scale if self._key[slot] == key else 0.0
-        self._key[slot], self._value[slot] = key, (weight + 1.0) * scale
+        value = (weight + 1.0) * scale
+        self._key[slot], self._value[slot] = key, value
+        if self._origin is not None:   # write through to the crop's window
+            a, b = i - self._origin[0], j - self._origin[1]
+            if 0 <= a < self._m and 0 <= b < self._m:
+                self._window[a * self._m + b] = value
         self._latest = stamp
         return weight
 
-    def crop(self, pose: Pose, now: float, driven_m: float) -> np.ndarray:
-        """(cells * cells,) float32 in [0, 1): the faded weights at the centres of a cells x cells
-        grid of cell_m squares centred on the robot, in its frame (row 0 ahead, column 0 left)."""
-        x, y, stamp = self._cell(pose, now, driven_m)
-        c, s = math.cos(pose.yaw), math.sin(pose.yaw)
-        transform = np.array([[c, -s, x], [s, c, y]])          # robot-frame cells -> odom-frame cells
-        cell = np.dot(transform, self._offsets).astype(np.int64)   # (2, cells * cells): i, j; >= 0
-        slot = self._slot_weights @ (cell & (self._n - 1))
-        value = np.where(self._key.take(slot) == self._key_weights @ cell, self._value.take(slot), 0.0)
+    def _crop(self, x: float, y: float, stamp: float, yaw: float) -> np.ndarray:
+        i, j, origin = int(x), int(y), self._origin
+        if origin is None or not (origin[0] + self._reach <= i < origin[0] + self._m - self._reach and
+                                  origin[1] + self._reach <= j < origin[1] + self._m - self._reach):
+            self._rebuild(i, j)
+        c, s = math.cos(yaw), math.sin(yaw)
+        t = self._transform
+        t[0, 0], t[0, 1], t[0, 2], t[1, 0], t[1, 1], t[1, 2] = c, -s, x, s, c, y
+        cell = np.floor(np.dot(t, self._offsets))   # (3, cells * cells): i, j (>= 0, exact), 1
+        value = self._window.take(np.dot(self._index, cell).astype(np.intp))
         # w / (1 + w) with w = value * exp(ref - stamp), one scalar for every sample
         return np.divide(value, value + math.exp(stamp - self._ref), dtype=np.float32)
+
+    def _rebuild(self, i: int, j: int) -> None:
+        """Centre the crop's window on cell (i, j), read from the ring (module docstring)."""
+        m, n = self._m, self._n
+        oi, oj = i - m // 2, j - m // 2
+        rows, cols = self._window_cells[0] + oi, self._window_cells[1] + oj
+        slot = (rows & (n - 1)) * n + (cols & (n - 1))
+        np.copyto(self._window, np.where(self._key[slot] == rows * _KEY_SHIFT + cols, self._value[slot], 0.0))
+        self._origin = (oi, oj)
+        self._index[:] = (m, 1.0, -float(oi * m + oj))
 
     # -- checkpoint state (exact resume) ------------------------------------------------------------
 
@@ -187,6 +237,7 @@ class VisitMemory:
         key, value, (ref, latest) = _checked_state(saved, self._config_array(), self._n)
         self._key[:], self._value[:] = key, value
         self._ref, self._latest = ref, latest
+        self._origin = None
 
 
 def _checked_state(saved: Mapping[str, np.ndarray], config: np.ndarray,

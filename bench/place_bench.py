@@ -1,16 +1,20 @@
 """The place memory's cost per control step (docs/design.md §8: <= 50 us p50 at 80 x 60, beside
 the step without it): the same controller step with odometry coming in and the trail kept
 (exploring), and with SEEKING_DOCK homing along a 400-crumb trail, each against the step with
-no odometry, measured alternately so both see the same machine. Homing plans (chooses its
-target on the depth points) once in each plan_every_s, so its mean is reported beside its p50.
+no odometry. All are stepped in one loop, in an order that rotates each iteration, and each p50
+is the median of the differences within an iteration, so a pair always shares the machine's
+moment. Homing plans (chooses its target on the depth points) once in each plan_every_s, so its
+mean is reported beside its p50.
 
 The place input (issue 16; the same budget): a model of the same layers declaring a 9 x 9 visits
-crop, driven along the exploring path, against the frames-only model on that path: the visit
-memory's visit and crop and the 81 more inputs of the first layer."""
+crop, with zero weights on it (the same actions), driven along the exploring path, against the
+frames-only model on that path: the visit memory's visit and crop and the 81 more inputs of the
+first layer."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tempfile
 import time
@@ -18,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.random_model import PAPER_LAYERS, write_random_model
+from bench.random_model import PAPER_LAYERS, random_weights
 from bench.report import Result, result
 from controller.core.config import ControllerConfig
 from controller.core.controller import Controller
@@ -26,6 +30,7 @@ from controller.mission.modes import Mode, initial_mode_state
 from controller.navigation.config import NavigationConfig
 from controller.navigation.odometry import Pose
 from controller.perception.readings import BatteryReading, DepthReading, OdomReading, RangeReading, Readings
+from controller.policy.model_file import build_metadata, build_q_network, save_model
 from controller.policy.onnx_policy import QPolicy
 from controller.policy.place_input import PlaceInput
 
@@ -58,12 +63,21 @@ def _homing_controller(config: ControllerConfig, policy: QPolicy) -> Controller:
 
 
 def _place_controller(config: ControllerConfig, layers: tuple[int, ...]) -> Controller:
-    """The controller of a random model like the bench's, with a 9 x 9 place input."""
+    """The bench's random model (write_random_model's seed 0) with a 9 x 9 place input whose
+    first-layer weights are 0: the same Q-values, so the same actions and the same work in every
+    other part of the step as the frames-only controller beside it; what differs is the place
+    feed and the 81 more inputs the first layer multiplies."""
     placed = dataclasses.replace(config, place_input=PlaceInput())
+    contract = placed.expected_contract()
+    weights = random_weights(config.expected_contract().width, layers, seed=0)
+    (w1, b1), *rest = weights
+    weights = [(np.concatenate([w1, np.zeros((w1.shape[0], PlaceInput().width), np.float32)], axis=1), b1), *rest]
+    metadata = build_metadata(weights, contract, training_config=json.dumps({"bench": True}),
+                              action_velocities=placed.action_velocities(), rng=np.random.default_rng(0))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "place.onnx"
-        write_random_model(path, placed, layers)
-        policy = QPolicy.load(path, placed.expected_contract())
+        save_model(build_q_network(weights, metadata), path)
+        policy = QPolicy.load(path, contract)
     return Controller(placed, policy, np.random.default_rng(0), 0.0)
 
 
@@ -81,9 +95,13 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
             "homing": _homing_controller(seeking_config, policy),
             "place input": _place_controller(config, layers)}
     samples: dict[str, list[float]] = {k: [] for k in runs}
+    names = list(runs)
     for k in range(n + 20):
         t = (k + 1) * period
-        for name, c in runs.items():
+        # Each controller follows each other equally often: a step right after homing's planning
+        # runs on a colder cache, and with a fixed order only one of them would always pay for it.
+        for name in names[k % len(names):] + names[:k % len(names)]:
+            c = runs[name]
             if name == "without":
                 pose = None
             elif name in ("exploring", "place input"):   # driving on: a crumb every fourth step, loops cut
@@ -100,14 +118,19 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
     assert feed is not None and feed.state == "fed", "the place input bench must feed the crop"
     us = 1e6
     base = float(np.median(samples["without"])) * us
-    out = [result(f"place memory, {name}, per step p50", float(np.median(samples[name])) * us - base, "us",
+
+    def added(name: str, beside: str) -> float:
+        """The median of the step-by-step differences: each pair ran within one loop iteration, on
+        the same moment of this machine, which a difference of two medians does not share."""
+        return float(np.median(np.subtract(samples[name], samples[beside]))) * us
+    out = [result(f"place memory, {name}, per step p50", added(name, "without"), "us",
                   "controller.step 80x60 p50 without odometry", base, "<= 50")
            for name in ("exploring", "homing")]
     # Homing chooses its target once in each plan_every_s: the p50 is a step that steers at the
     # chosen point; the mean carries the planning steps too (no budget: reported).
     mean_base = float(np.mean(samples["without"])) * us
     exploring = float(np.median(samples["exploring"])) * us
-    out.append(result("place input 9x9, per step p50", float(np.median(samples["place input"])) * us - exploring,
+    out.append(result("place input 9x9, per step p50", added("place input", "exploring"),
                       "us", "controller.step 80x60 p50 with odometry, frames only", exploring, "<= 50"))
     out.append(result("place memory, homing, per step mean", float(np.mean(samples["homing"])) * us - mean_base,
                       "us", "controller.step 80x60 mean without odometry", mean_base, None))

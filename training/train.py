@@ -11,11 +11,9 @@ from __future__ import annotations
 
 import csv
 import functools
-import os
 import signal
-import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,23 +32,7 @@ from training.config import TrainConfig
 from training.dqn import QNetwork, dqn_update, load_optimizer_state_arrays, optimizer_state_arrays
 from training.evaluate import evaluate_greedy
 from training.pipeline import ObservationPipeline
-
-PROGRESS_FIELDS = ("step", "episode", "episode_reward", "episode_length", "epsilon", "loss", "coverage",
-                   "collisions", "steps_per_s")
-
-
-@dataclass
-class TrainResult:
-    steps: int            # the run's step count at the end
-    seconds: float        # wall time of this call
-    run_dir: Path
-    interrupted: bool
-    started_at: int = 0   # the step this call began from (a resume's checkpoint)
-
-    @property
-    def rate(self) -> float:
-        """Steps per second of this call (a resume's earlier steps are not in `seconds`)."""
-        return (self.steps - self.started_at) / max(self.seconds, 1e-9)
+from training.run_log import PROGRESS_FIELDS, StopRequest, TrainResult, progress_postfix, truncate_log
 
 
 def env_config(config: TrainConfig, map_seeds: range = TRAIN_SEEDS) -> EnvConfig:
@@ -226,64 +208,6 @@ class Trainer:
                 writer.writeheader()
             for row in rows:
                 writer.writerow({"step": self.step, **row})
-
-
-def truncate_log(path: Path, step: int) -> int:
-    """Drop the rows logged after `step`, the checkpoint a resume starts from: a run killed
-    between two checkpoints logged episodes that the resumed run will log again. Atomic
-    (temp file + rename); returns the number of rows dropped."""
-    with open(path, newline="") as fh:
-        rows = list(csv.reader(fh))
-    if not rows:
-        return 0
-    header, body = rows[0], rows[1:]
-    column = header.index("step")
-    kept = [r for r in body if r and int(r[column]) <= step]
-    if len(kept) == len(body):
-        return 0
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as fh:
-        csv.writer(fh).writerows([header, *kept])
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    return len(body) - len(kept)
-
-
-def progress_postfix(last_reward: float, loss: float, epsilon: float) -> dict[str, str]:
-    """The progress bar's figures; "–" for one that does not exist yet (no episode ended, no
-    update before learning_starts) instead of a "nan" a user reads as a diverged network."""
-    def text(value: float, digits: int) -> str:
-        return f"{value:.{digits}f}" if np.isfinite(value) else "–"
-    return {"episode_reward": text(last_reward, 1), "loss": text(loss, 3), "eps": text(epsilon, 2)}
-
-
-class StopRequest:
-    """Ctrl-C (SIGINT) ends the loop between two steps instead of raising wherever it lands:
-    a KeyboardInterrupt inside the vector env's pipe read or a torch call can leave the env
-    worker half-way through a message, and closing it then hangs. A second Ctrl-C raises as
-    usual, for a user who does not want to wait for the checkpoint."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._previous = None
-
-    @classmethod
-    def install(cls) -> StopRequest:
-        stop = cls()
-        if threading.current_thread() is threading.main_thread():
-            stop._previous = signal.signal(signal.SIGINT, stop._handle)
-        return stop
-
-    def _handle(self, signum, frame) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def restore(self) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
 
 
 def _env0(info: dict, *keys: str) -> dict[str, np.ndarray]:

@@ -1,0 +1,89 @@
+"""What both training loops share (training/train.py's sync loop, training/actor.py's pipelined
+one): the progress log and its resume, the progress bar's figures, Ctrl-C between two steps, and
+the result of a call."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+PROGRESS_FIELDS = ("step", "episode", "episode_reward", "episode_length", "epsilon", "loss", "coverage",
+                   "collisions", "steps_per_s")
+
+
+@dataclass
+class TrainResult:
+    steps: int            # the run's step count at the end
+    seconds: float        # wall time of this call
+    run_dir: Path
+    interrupted: bool
+    started_at: int = 0   # the step this call began from (a resume's checkpoint)
+
+    @property
+    def rate(self) -> float:
+        """Steps per second of this call (a resume's earlier steps are not in `seconds`)."""
+        return (self.steps - self.started_at) / max(self.seconds, 1e-9)
+
+
+def truncate_log(path: Path, step: int) -> int:
+    """Drop the rows logged after `step`, the checkpoint a resume starts from: a run killed
+    between two checkpoints logged episodes that the resumed run will log again. Atomic
+    (temp file + rename); returns the number of rows dropped."""
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    if not rows:
+        return 0
+    header, body = rows[0], rows[1:]
+    column = header.index("step")
+    kept = [r for r in body if r and int(r[column]) <= step]
+    if len(kept) == len(body):
+        return 0
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as fh:
+        csv.writer(fh).writerows([header, *kept])
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return len(body) - len(kept)
+
+
+def progress_postfix(last_reward: float, loss: float, epsilon: float) -> dict[str, str]:
+    """The progress bar's figures; "–" for one that does not exist yet (no episode ended, no
+    update before learning_starts) instead of a "nan" a user reads as a diverged network."""
+    def text(value: float, digits: int) -> str:
+        return f"{value:.{digits}f}" if np.isfinite(value) else "–"
+    return {"episode_reward": text(last_reward, 1), "loss": text(loss, 3), "eps": text(epsilon, 2)}
+
+
+class StopRequest:
+    """Ctrl-C (SIGINT) ends the loop between two steps instead of raising wherever it lands:
+    a KeyboardInterrupt inside the vector env's pipe read or a torch call can leave the env
+    worker half-way through a message, and closing it then hangs. A second Ctrl-C raises as
+    usual, for a user who does not want to wait for the checkpoint."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = None
+
+    @classmethod
+    def install(cls) -> StopRequest:
+        stop = cls()
+        if threading.current_thread() is threading.main_thread():
+            stop._previous = signal.signal(signal.SIGINT, stop._handle)
+        return stop
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def restore(self) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None

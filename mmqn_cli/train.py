@@ -19,8 +19,9 @@ def flag_of(field: str) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from training.config import TrainConfig
+    from training.config import LoopMode, TrainConfig
 
+    choices = {"loop": [m.value for m in LoopMode]}
     defaults = TrainConfig()
     for f in fields(TrainConfig):
         flag = flag_of(f.name)
@@ -33,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(flag, dest=f.name, nargs="+", type=item, default=None,
                                 help=f"default: {' '.join(map(str, default))}")
         else:
-            parser.add_argument(flag, dest=f.name, type=type(default), default=None, help=f"default: {default}")
+            parser.add_argument(flag, dest=f.name, type=type(default), default=None, choices=choices.get(f.name),
+                                help=f"default: {default}")
     parser.add_argument("--out", type=Path, default=None, help="run directory (default runs/m<memory>_s<seed>)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its checkpoint (--steps: the new total, above the "
@@ -80,13 +82,14 @@ def main(args: argparse.Namespace) -> int:
         raise UserInputError(f"--out {out}: a run is already there; pass --resume to continue it or pick another")
     check_output_dir(out, "--out")
     from training.train import train
+
     result = train(config, out, resume=args.resume, progress=not args.no_progress)
     if result.interrupted:
         print(f"interrupted at step {result.steps}; checkpoint saved in {out}/checkpoint")
         print(f"resume with: mmqn train --out {out} --resume")
         return 130
     done = result.steps - result.started_at
-    print(f"trained {done} steps in {result.seconds:.0f} s ({result.rate:.0f} steps/s), "
+    print(f"trained {done} steps in {result.seconds:.0f} s ({result.rate:.0f} steps/s, {config.loop} loop), "
           f"{result.steps} in all; run in {out}")
     print(f"export with: mmqn export --run {out} (writes {out / 'mmqn.onnx'})")
     return 0

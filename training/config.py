@@ -6,6 +6,7 @@ any work starts; docs/training.md gives the reasons.
 
 from __future__ import annotations
 
+import enum
 import hashlib
 import json
 import math
@@ -23,6 +24,12 @@ from hil_sim.world.env import ALL_FAMILIES
 
 class TrainConfigError(UserInputError):
     pass
+
+
+class LoopMode(enum.Enum):
+    """How acting and learning share the machine (training/train.py, training/actor.py)."""
+    SYNC = "sync"             # one step at a time: act, step the env while updating, store
+    PIPELINED = "pipelined"   # the env's worker acts whole chunks while the learner updates
 
 
 @dataclass(frozen=True)
@@ -57,6 +64,10 @@ class TrainConfig:
     visit_reward: float = 0.0
     odom_drift: float = 1.0
     grad_clip: float = 10.0
+    # The loop (docs/training.md, Speed): "sync" or "pipelined"; a pipelined actor runs
+    # pipeline_chunk steps with the weights it was sent while the learner makes those steps' updates.
+    loop: str = "sync"
+    pipeline_chunk: int = 50
     # the world
     families: tuple[str, ...] = ALL_FAMILIES
     max_episode_steps: int = 1_000
@@ -109,6 +120,12 @@ class TrainConfig:
                  "cannot see is not Markov (docs/reward.md)")
         if not (math.isfinite(self.odom_drift) and 0.0 <= self.odom_drift <= 100.0):
             fail("odom_drift", "a factor in [0, 100] of the Kobuki-class drift model")
+        if self.loop not in {m.value for m in LoopMode}:
+            fail("loop", f"one of {[m.value for m in LoopMode]}")
+        validation.integer_at_least(self, 1, "pipeline_chunk", error=TrainConfigError, qualified=False)
+        if self.loop == LoopMode.PIPELINED.value and self.learning_starts < self.pipeline_chunk + self.batch_size:
+            fail("learning_starts", f">= pipeline_chunk + batch_size ({self.pipeline_chunk + self.batch_size}) with "
+                 "the pipelined loop: its updates draw from the steps before the chunk in flight")
         if not self.families or any(f not in ALL_FAMILIES for f in self.families):
             fail("families", f"a non-empty subset of {list(ALL_FAMILIES)}")
 
@@ -118,6 +135,10 @@ class TrainConfig:
                             side_distance=float(self.side_distance),
                             new_cell_reward=float(self.new_cell_reward),
                             visit_reward=float(self.visit_reward))
+
+    @property
+    def loop_mode(self) -> LoopMode:
+        return LoopMode(self.loop)
 
     @property
     def place_input(self) -> PlaceInput | None:

@@ -1,10 +1,12 @@
 """`train(config, run_dir)`: DQN on the pybullet world through the robot's perception.
 
-The env runs in a worker process (gymnasium's AsyncVectorEnv) and steps while the learner
-updates, so both cores work. Seeded and reproducible for a given seed and machine; a
-checkpoint (weights, optimizer, replay, RNG, counters) every `checkpoint_every` steps and
-on Ctrl-C lets `resume=True` continue. The pybullet world itself cannot be saved: a
-resumed run starts a fresh episode, seeded from the step it resumes at.
+Two loops (`TrainConfig.loop`, docs/training.md): `sync`, here, where the env runs in a worker
+process (gymnasium's AsyncVectorEnv) and steps while the learner updates, one step at a time;
+and `pipelined` (training/actor.py), where the worker also acts and runs whole chunks of steps
+while the learner updates on what came before. Each is seeded and reproducible for a given seed,
+and machine; a checkpoint (weights, optimizer, replay, RNG, counters) every
+`checkpoint_every` steps and on Ctrl-C lets `resume=True` continue. The pybullet world itself
+cannot be saved: a resumed run starts a fresh episode, seeded from the step it resumes at.
 """
 
 from __future__ import annotations
@@ -15,29 +17,24 @@ import signal
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 import torch
 
 from controller.learning.replay import FrameReplay
-from controller.learning.reward import visit_bonus
-from controller.policy.onnx_policy import EpsilonSchedule, commit_turn, epsilon_greedy
 from controller.state_keys import under_prefix, with_prefix
 from hil_sim.world.env import EnvConfig, ExplorationEnv
-from hil_sim.world.maps import TRAIN_SEEDS
-from hil_sim.world.odometry import OdomDriftConfig
 from hil_sim.world.vector import vector_env
+from training.acting import Acting, env_config
+from training.actor import run_pipelined
 from training.checkpoint import load_checkpoint, restore_rng, rng_state, save_checkpoint
-from training.config import TrainConfig
+from training.config import LoopMode, TrainConfig
 from training.dqn import QNetwork, dqn_update, load_optimizer_state_arrays, optimizer_state_arrays
 from training.evaluate import evaluate_greedy
-from training.pipeline import ObservationPipeline
 from training.run_log import PROGRESS_FIELDS, StopRequest, TrainResult, progress_postfix, truncate_log
 
-
-def env_config(config: TrainConfig, map_seeds: range = TRAIN_SEEDS) -> EnvConfig:
-    return EnvConfig(families=config.families, map_seeds=map_seeds, max_episode_steps=config.max_episode_steps,
-                     reward=config.reward)
+__all__ = ["TrainResult", "Trainer", "env_config", "progress_postfix", "train", "truncate_log"]
 
 
 def _make_env(config: TrainConfig):
@@ -70,23 +67,25 @@ class Trainer:
         self.replay = FrameReplay(config.replay_size, config.memory_frames, self.controller.perception.columns,
                                   0 if place is None else place.width)
         self.rng = np.random.default_rng(config.seed)
-        self.schedule = EpsilonSchedule(config.epsilon_start, config.epsilon_end, config.epsilon_anneal_steps)
         self.step = 0
         self.episode = 0
-        self.driven: int | None = None   # the action driven last step (None at an episode's start)
-        self.pipeline = ObservationPipeline(config.memory_frames, self.controller,
-                                            env_config(config).world.ir.max_range,
-                                            OdomDriftConfig(scale=config.odom_drift))
+        self.acting = Acting(config)   # the sync loop's; the pipelined loop's actor has its own
+        self.actor_rng: dict | None = None   # the pipelined actor's generator state (training/actor.py)
+        self.saved_state: dict = {}
 
     # -- checkpoint ---------------------------------------------------------------------
 
     def save(self) -> None:
         weights = with_prefix("q.", {k: v.detach().numpy() for k, v in self.q.state_dict().items()})
         weights.update(with_prefix("target.", {k: v.detach().numpy() for k, v in self.target.state_dict().items()}))
+        state = {"step": self.step, "episode": self.episode, "rng": rng_state(self.rng),
+                 "torch_rng": torch.get_rng_state().tolist(), "config": self.config.to_json(), **self.extra_state()}
         save_checkpoint(self.run_dir / "checkpoint", weights=weights,
-                        optimizer=optimizer_state_arrays(self.optimizer), replay=self.replay.get_state(),
-                        state={"step": self.step, "episode": self.episode, "rng": rng_state(self.rng),
-                               "torch_rng": torch.get_rng_state().tolist(), "config": self.config.to_json()})
+                        optimizer=optimizer_state_arrays(self.optimizer), replay=self.replay.get_state(), state=state)
+
+    def extra_state(self) -> dict:
+        """What a loop keeps in the checkpoint beyond the learner's (the pipelined actor's RNG)."""
+        return {} if self.actor_rng is None else {"actor_rng": self.actor_rng}
 
     def load(self) -> None:
         weights, optimizer, replay, state = load_checkpoint(self.run_dir / "checkpoint")
@@ -101,35 +100,61 @@ class Trainer:
         self.rng = restore_rng(state["rng"])
         torch.set_rng_state(torch.tensor(state["torch_rng"], dtype=torch.uint8))
         self.step, self.episode = int(state["step"]), int(state["episode"])
+        self.saved_state = state
+        self.actor_rng = state.get("actor_rng")
 
     # -- the loop -----------------------------------------------------------------------
 
-    def act(self, epsilon: float) -> int:
-        """ε-greedy, then the controller's turn commitment: training drives as the robot does,
-        and the replay learns from the action driven."""
+    def act(self) -> int:
+        """The sync loop's action (training/acting.py): ε-greedy on the torch network, then the commitment."""
         with torch.no_grad():
-            q = self.q(torch.from_numpy(self.pipeline.state[None, :]))[0].numpy()
-        action = epsilon_greedy(q, epsilon, self.rng)
-        if self.config.turn_commitment:
-            action = commit_turn(action, self.driven)
-        self.driven = action
-        return action
+            q = self.q(torch.from_numpy(self.acting.state[None, :]))[0].numpy()
+        return self.acting.choose(q, self.step, self.rng)
 
-    def run(self, progress: bool = True) -> TrainResult:
-        from tqdm import tqdm
-
+    def update(self) -> float:
+        """One DQN update on a batch drawn from the replay; the loss."""
         cfg = self.config
+        batch = self.replay.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
+        return dqn_update(self.q, self.target, self.optimizer, batch, cfg.gamma, cfg.huber_delta,
+                          cfg.grad_clip, cfg.double_dqn)
+
+    def weights(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The online network's [out, in] weights and biases, as numpy copies (what the pipelined actor acts with)."""
+        return self.q.numpy_weights()
+
+    def sync_target(self) -> None:
+        self.target.load_state_dict(self.q.state_dict())
+
+    def after_step(self) -> None:
+        """The step count moved on: the target network's hard copy every target_update_every steps."""
+        cfg = self.config
+        if self.step % cfg.target_update_every == 0:
+            self.sync_target()
+
+    def open_log(self) -> tuple[csv.DictWriter, TextIO]:
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        (self.run_dir / "config.json").write_text(cfg.to_json() + "\n")
+        (self.run_dir / "config.json").write_text(self.config.to_json() + "\n")
         log_path = self.run_dir / "progress.csv"
         new_log = not log_path.exists() or self.step == 0
         if not new_log:
             truncate_log(log_path, self.step)
-        # SIM115 ignored: the log stays open for the whole run (rows appended as it trains), closed in the finally
+        # SIM115 ignored: the log stays open for the whole run (rows appended as it trains), closed by the loop
         log = open(log_path, "w" if new_log else "a", newline="")  # noqa: SIM115
         writer = csv.DictWriter(log, fieldnames=PROGRESS_FIELDS)
         if new_log:
             writer.writeheader()
+        return writer, log
+
+    def run(self, progress: bool = True) -> TrainResult:
+        if self.config.loop_mode is LoopMode.PIPELINED:
+            return run_pipelined(self, progress)
+        return self._run_sync(progress)
+
+    def _run_sync(self, progress: bool) -> TrainResult:
+        from tqdm import tqdm
+
+        cfg = self.config
+        writer, log = self.open_log()
         envs = vector_env([_make_env(cfg)], same_step_autoreset=True)
         t0, start_step, interrupted = time.perf_counter(), self.step, False
         stop = StopRequest.install()
@@ -139,25 +164,20 @@ class Trainer:
             self._start_episode(_first(obs), _env0(info, "pose")["pose"])
             ep_reward, ep_len, loss, last_reward = 0.0, 0, float("nan"), float("nan")
             while self.step < cfg.total_steps and not stop.requested:
-                epsilon = self.schedule.value(self.step)
-                action = self.act(epsilon)
+                epsilon = self.acting.schedule.value(self.step)
+                action = self.act()
                 envs.step_async(np.array([action]))
                 if self.step >= cfg.learning_starts and self.step % cfg.train_every == 0:
-                    batch = self.replay.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
-                    loss = dqn_update(self.q, self.target, self.optimizer, batch, cfg.gamma, cfg.huber_delta,
-                                      cfg.grad_clip, cfg.double_dqn)
+                    loss = self.update()
                 obs, reward, terminated, truncated, info = envs.step_wait()
                 self.step += 1
-                if self.step % cfg.target_update_every == 0:
-                    self.target.load_state_dict(self.q.state_dict())
+                self.after_step()
                 done = bool(terminated[0] or truncated[0])
                 final_obs = _unbatch(info["final_obs"]) if done else _first(obs)
                 step_info = _unbatch(info["final_info"]) if done else _env0(info, "pose", "in_contact")
-                frame = self.pipeline.step(final_obs, step_info["pose"]) * self.pipeline.scale
-                r = float(reward[0])
-                if not bool(np.asarray(step_info["in_contact"]).reshape(-1)[0]):   # a contact earns no novelty
-                    r += visit_bonus(self.pipeline.visit_weight, cfg.reward)
-                self.replay.add(action, r, frame, bool(terminated[0]), self.pipeline.place)
+                frame, r, place = self.acting.observe(final_obs, step_info["pose"], float(reward[0]),
+                                                      bool(np.asarray(step_info["in_contact"]).reshape(-1)[0]))
+                self.replay.add(action, r, frame, bool(terminated[0]), place)
                 ep_reward += r
                 ep_len += 1
                 if done:
@@ -176,7 +196,7 @@ class Trainer:
                 if self.step % cfg.log_every == 0:
                     bar.set_postfix(progress_postfix(last_reward, loss, epsilon))
                 if cfg.eval_every and self.step % cfg.eval_every == 0:
-                    self._evaluate()
+                    self.evaluate()
                 if self.step % cfg.checkpoint_every == 0:
                     self.save()
         except KeyboardInterrupt:   # a second Ctrl-C, or one before the loop started
@@ -191,14 +211,10 @@ class Trainer:
         return TrainResult(self.step, time.perf_counter() - t0, self.run_dir, interrupted, start_step)
 
     def _start_episode(self, obs: dict[str, np.ndarray], pose: np.ndarray) -> None:
-        """A new episode's first observation into the pipeline and the replay. With a place input
-        its odometry's drift is drawn from the trainer's generator (seeded, checkpointed)."""
-        seed = int(self.rng.integers(2**63)) if self.config.place_input is not None else 0
-        frame = self.pipeline.reset(obs, pose, seed) * self.pipeline.scale
-        self.replay.start_episode(frame, self.pipeline.place)
-        self.driven = None
+        """A new episode's first observation into the pipeline and the replay."""
+        self.replay.start_episode(*self.acting.start_episode(obs, pose, self.rng))
 
-    def _evaluate(self) -> None:
+    def evaluate(self) -> None:
         rows = evaluate_greedy(self.q, self.config, episodes=self.config.eval_episodes, steps=self.config.eval_steps)
         path = self.run_dir / "eval.csv"
         new = not path.exists()

@@ -1,0 +1,153 @@
+"""The two training loops (issue 17): the pipelined one repeats itself for a seed, keeps the sync
+loop's update ratio and target period, resumes, stops on Ctrl-C, and says so when its actor dies."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from training.acting import numpy_q
+from training.config import TrainConfig, TrainConfigError
+from training.dqn import QNetwork
+from training.export import load_run
+from training.train import train
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = TrainConfig(total_steps=240, learning_starts=64, batch_size=32, replay_size=500, hidden=(16, 8),
+                   eval_every=0, checkpoint_every=100, max_episode_steps=90, families=("rooms", "cluttered"),
+                   target_update_every=50)
+PIPELINED = replace(TINY, loop="pipelined", pipeline_chunk=20)
+
+
+def weights(run: Path) -> list[np.ndarray]:
+    return [w for layer in load_run(run)[1].numpy_weights() for w in layer]
+
+
+def adam_steps(run: Path) -> set[int]:
+    """The update count Adam kept for each parameter, from the checkpoint."""
+    arrays = np.load(run / "checkpoint" / "optimizer.npz")
+    return {int(arrays[k]) for k in arrays.files if k.endswith(".step")}
+
+
+@pytest.fixture(scope="module")
+def pipelined_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("pipelined") / "run"
+    result = train(PIPELINED, run, progress=False)
+    return run, result
+
+
+def test_a_seed_gives_the_same_weights_in_the_pipelined_loop(pipelined_run, tmp_path):
+    run, result = pipelined_run
+    assert result.steps == PIPELINED.total_steps and not result.interrupted
+    again = train(PIPELINED, tmp_path / "again", progress=False)
+    assert again.steps == PIPELINED.total_steps
+    for a, b in zip(weights(run), weights(tmp_path / "again"), strict=True):
+        np.testing.assert_array_equal(a, b)
+    sync = train(TINY, tmp_path / "sync", progress=False)   # another mode: other draws, other weights
+    assert sync.steps == TINY.total_steps
+    assert not all(np.array_equal(a, b) for a, b in zip(weights(run), weights(tmp_path / "sync"), strict=True))
+
+
+def test_the_pipelined_loop_keeps_the_update_ratio_and_logs_every_episode(pipelined_run):
+    run, _ = pipelined_run
+    # one update per step from learning_starts on, as the sync loop makes
+    assert adam_steps(run) == {PIPELINED.total_steps - PIPELINED.learning_starts}
+    rows = (run / "progress.csv").read_text().splitlines()[1:]
+    ends = [int(r.split(",")[0]) for r in rows]
+    assert ends == [90, 180]   # 90-step episodes, logged at the step they ended
+    state = json.loads((run / "checkpoint" / "state.json").read_text())
+    assert state["step"] == PIPELINED.total_steps and "actor_rng" in state
+
+
+def test_the_sync_loop_makes_the_same_number_of_updates(tmp_path):
+    train(TINY, tmp_path / "sync", progress=False)
+    assert adam_steps(tmp_path / "sync") == {TINY.total_steps - TINY.learning_starts}
+
+
+def test_a_pipelined_run_resumes_and_refuses_another_loop(pipelined_run, tmp_path):
+    import shutil
+
+    run, _ = pipelined_run
+    copy = tmp_path / "copy"
+    shutil.copytree(run, copy)
+    result = train(replace(PIPELINED, total_steps=300), copy, resume=True, progress=False)
+    assert result.steps == 300 and result.started_at == 240
+    assert adam_steps(copy) == {300 - PIPELINED.learning_starts}
+    with pytest.raises(ValueError, match="another config"):
+        train(replace(TINY, total_steps=300), copy, resume=True, progress=False)
+
+
+def test_the_actors_numpy_forward_is_the_networks():
+    torch.manual_seed(3)
+    q = QNetwork(12, (7, 5))
+    x = np.random.default_rng(3).random(12, dtype=np.float32)
+    with torch.no_grad():
+        expected = q(torch.from_numpy(x[None, :]))[0].numpy()
+    np.testing.assert_allclose(numpy_q(q.numpy_weights(), x), expected, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("kwargs,needle", [
+    ({"loop": "async"}, "loop"), ({"loop": "pipelined", "pipeline_chunk": 0}, "pipeline_chunk"),
+    ({"loop": "pipelined", "learning_starts": 64, "pipeline_chunk": 50}, "learning_starts"),
+])
+def test_bad_loop_settings_are_refused_by_name(kwargs, needle):
+    with pytest.raises(TrainConfigError, match=needle):
+        TrainConfig(**kwargs)
+
+
+def test_a_dead_actor_is_said_in_one_error(tmp_path):
+    config = replace(PIPELINED, total_steps=100_000)
+    killed: list[int] = []
+
+    def kill_the_actor() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not (tmp_path / "run" / "progress.csv").exists():
+            time.sleep(0.2)
+        time.sleep(1.0)
+        for child in multiprocessing.active_children():
+            if child.name == "mmqn-actor" and child.pid is not None:
+                os.kill(child.pid, signal.SIGKILL)
+                killed.append(child.pid)
+
+    killer = threading.Thread(target=kill_the_actor, daemon=True)
+    killer.start()
+    with pytest.raises(RuntimeError, match="actor process exited .* the last checkpoint resumes the run"):
+        train(config, tmp_path / "run", progress=False)
+    killer.join(10)
+    assert killed
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_pipelined_run_with_a_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "mmqn_cli.main", "train", "--steps", "100000", "--learning-starts", "100",
+           "--hidden", "16", "--eval-every", "0", "--loop", "pipelined", "--no-progress", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        while not (out / "progress.csv").exists() and time.time() < deadline:
+            time.sleep(0.5)
+        time.sleep(3.0)
+        os.killpg(proc.pid, signal.SIGINT)   # the whole group, as a terminal's Ctrl-C: the actor too
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert "resume with: mmqn train --out" in stdout
+    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    assert state["step"] > 0 and "actor_rng" in state

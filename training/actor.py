@@ -1,0 +1,213 @@
+"""The pipelined training loop (`TrainConfig.loop = "pipelined"`, issue 17): acting and learning overlap.
+
+In the sync loop (training/train.py) the learner waits for every env step and the env for every
+update: one core idles whenever the other's half of a step is longer. Here the env's worker
+process also acts: it is sent the network's weights and runs a chunk of `pipeline_chunk` steps
+with them (the robot's perception, ε-greedy, the turn commitment and the reward, training/acting.py,
+with a numpy forward pass), while the learner makes that chunk's updates on the replay as it
+stood before the chunk. Then the chunk's transitions join the replay, the learner's new weights
+go out with the next chunk, and so on. Neither waits for the other within a chunk.
+
+What changes against the sync loop, and what does not (docs/training.md, Speed):
+
+- unchanged: one update per `train_every` env steps from `learning_starts` on (the update
+  ratio), the target network's hard copy every `target_update_every` steps, the ε schedule by env
+  step, the replay and the batch;
+- the actor acts with weights up to `pipeline_chunk` updates old (the sync loop's are one update
+  old), and an update draws from transitions up to `pipeline_chunk` steps older than the sync
+  loop's would. With the default 50 steps (10 s of robot time) against a 10,000-step replay and a
+  1,000-step target period, both lags are small;
+- the actor's ε-greedy draws and odometry drift seeds come from its own generator (seeded from
+  the run's seed, kept in the checkpoint), the learner's batches from the trainer's: a seed gives
+  the same weights run after run in this mode, other weights than the sync loop's.
+
+Chunks are in lockstep, so the run is deterministic whatever the two processes' speeds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import multiprocessing
+import signal
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol, TextIO
+
+import numpy as np
+
+from controller.learning.replay import FrameReplay
+from training.acting import Acting, env_config, numpy_q
+from training.checkpoint import restore_rng, rng_state
+from training.config import TrainConfig
+from training.run_log import StopRequest, TrainResult, progress_postfix
+
+if TYPE_CHECKING:
+    import csv
+    from multiprocessing.connection import Connection
+
+ACTOR_STREAM = 1          # the actor's generator: SeedSequence([seed, ACTOR_STREAM])
+POLL_S = 1.0              # how often a learner waiting for a chunk checks the actor is alive
+CLOSE_S = 10.0            # how long the actor gets to exit before it is terminated
+
+
+def actor_main(conn: Connection, config_json: str, step: int, saved_rng: dict | None) -> None:
+    """The worker: an env, the acting pipeline and a generator; runs chunks until told to close."""
+    from hil_sim.world.env import ExplorationEnv
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # a terminal's Ctrl-C is the learner's to act on
+    config = TrainConfig.from_json(config_json)
+    acting = Acting(config)
+    rng = restore_rng(saved_rng) if saved_rng is not None else np.random.default_rng([config.seed, ACTOR_STREAM])
+    env = ExplorationEnv(env_config(config))
+    try:
+        obs, info = env.reset(seed=config.seed + step)
+        events: list[tuple] = [("start", *acting.start_episode(obs, info["pose"], rng))]
+        episode_reward, episode_length = 0.0, 0
+        while True:
+            message = conn.recv()
+            if message[0] == "close":
+                return
+            _, weights, n = message
+            episodes: list[dict[str, float]] = []
+            for _ in range(n):
+                epsilon = acting.schedule.value(step)
+                action = acting.choose(numpy_q(weights, acting.state), step, rng)
+                obs, reward, terminated, truncated, info = env.step(action)
+                step += 1
+                frame, r, place = acting.observe(obs, info["pose"], float(reward), bool(info["in_contact"]))
+                events.append(("add", action, r, frame, bool(terminated), place))
+                episode_reward += r
+                episode_length += 1
+                if terminated or truncated:
+                    episodes.append({"step": step, "episode_reward": episode_reward, "episode_length": episode_length,
+                                     "epsilon": epsilon, "coverage": float(info["coverage"]),
+                                     "collisions": int(info["collisions"])})
+                    episode_reward, episode_length = 0.0, 0
+                    obs, info = env.reset()
+                    events.append(("start", *acting.start_episode(obs, info["pose"], rng)))
+            conn.send((events, episodes, rng_state(rng)))
+            events = []
+    finally:
+        env.close()
+
+
+class ActorProcess:
+    """The learner's end of the actor: start, send a chunk, wait for it, close."""
+
+    def __init__(self, config: TrainConfig, step: int, saved_rng: dict | None) -> None:
+        # fork, as gymnasium's AsyncVectorEnv does for the sync loop: no re-import of the caller's
+        # __main__ (a script without a main guard works), and the child never calls torch
+        context = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        self._conn, child = context.Pipe()
+        self._process = context.Process(target=actor_main, args=(child, config.to_json(), step, saved_rng),
+                                        name="mmqn-actor", daemon=True)
+        self._process.start()
+        child.close()
+
+    def send(self, weights: list[tuple[np.ndarray, np.ndarray]], n: int) -> None:
+        self._conn.send(("run", weights, n))
+
+    def receive(self) -> tuple[list[tuple], list[dict[str, float]], dict]:
+        try:
+            while not self._conn.poll(POLL_S):
+                if not self._process.is_alive():
+                    break
+            else:
+                return self._conn.recv()
+        except (EOFError, OSError):
+            pass
+        self._process.join(CLOSE_S)
+        raise RuntimeError(f"the training actor process exited (code {self._process.exitcode}) in the middle "
+                           "of a chunk; the last checkpoint resumes the run")
+
+    def close(self) -> None:
+        if self._process.is_alive():
+            with contextlib.suppress(BrokenPipeError, OSError):   # it died: terminate() below
+                self._conn.send(("close",))
+            self._process.join(CLOSE_S)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(CLOSE_S)
+        self._conn.close()
+
+
+class Learner(Protocol):
+    """What the pipelined loop needs of the learner (training/train.py's Trainer)."""
+    config: TrainConfig
+    run_dir: Path
+    step: int
+    episode: int
+    replay: FrameReplay
+    acting: Acting
+    actor_rng: dict | None
+
+    def weights(self) -> list[tuple[np.ndarray, np.ndarray]]: ...
+    def update(self) -> float: ...
+    def sync_target(self) -> None: ...
+    def evaluate(self) -> None: ...
+    def save(self) -> None: ...
+    def open_log(self) -> tuple[csv.DictWriter, TextIO]: ...
+
+
+def run_pipelined(trainer: Learner, progress: bool) -> TrainResult:
+    from tqdm import tqdm
+
+    cfg = trainer.config
+    writer, log = trainer.open_log()
+    t0, start_step, interrupted = time.perf_counter(), trainer.step, False
+    stop = StopRequest.install()
+    bar = tqdm(total=cfg.total_steps, initial=trainer.step, disable=not progress, unit="step", smoothing=0.05)
+    actor = ActorProcess(cfg, trainer.step, trainer.actor_rng)
+    loss, last_reward = math.nan, math.nan
+    try:
+        while trainer.step < cfg.total_steps and not stop.requested:
+            n = min(cfg.pipeline_chunk, cfg.total_steps - trainer.step)
+            actor.send(trainer.weights(), n)
+            for k in range(n):              # this chunk's updates, as the sync loop makes them at these steps
+                s = trainer.step + k
+                if s >= cfg.learning_starts and s % cfg.train_every == 0:
+                    loss = trainer.update()
+                if (s + 1) % cfg.target_update_every == 0:
+                    trainer.sync_target()
+            events, episodes, trainer.actor_rng = actor.receive()
+            _store(trainer, events)
+            before, trainer.step = trainer.step, trainer.step + n
+            for row in episodes:
+                writer.writerow({**row, "episode": trainer.episode, "loss": loss,
+                                 "steps_per_s": (row["step"] - start_step) / (time.perf_counter() - t0)})
+                trainer.episode += 1
+                last_reward = row["episode_reward"]
+            if episodes:
+                log.flush()
+            bar.update(n)
+            if _crossed(before, trainer.step, cfg.log_every):
+                bar.set_postfix(progress_postfix(last_reward, loss, trainer.acting.schedule.value(trainer.step)))
+            if cfg.eval_every and _crossed(before, trainer.step, cfg.eval_every):
+                trainer.evaluate()
+            if _crossed(before, trainer.step, cfg.checkpoint_every):
+                trainer.save()
+    except KeyboardInterrupt:   # a second Ctrl-C
+        interrupted = True
+    finally:
+        stop.restore()
+        bar.close()
+        actor.close()
+        log.close()
+    trainer.save()
+    interrupted = interrupted or stop.requested
+    return TrainResult(trainer.step, time.perf_counter() - t0, trainer.run_dir, interrupted, start_step)
+
+
+def _store(trainer: Learner, events: list[tuple[Any, ...]]) -> None:
+    for event in events:
+        if event[0] == "start":
+            trainer.replay.start_episode(event[1], event[2])
+        else:
+            _, action, reward, frame, terminated, place = event
+            trainer.replay.add(action, reward, frame, terminated, place)
+
+
+def _crossed(before: int, after: int, every: int) -> bool:
+    """A multiple of `every` lies in (before, after]."""
+    return after // every > before // every

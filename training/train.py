@@ -63,7 +63,9 @@ class Trainer:
         self.q = QNetwork(width, config.hidden)
         self.target = QNetwork(width, config.hidden)
         self.target.load_state_dict(self.q.state_dict())
-        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.learning_rate)
+        # fused: one pass over the parameters per step instead of one per operation; it was
+        # 40% of an update at batch 32 on this 2-core machine (docs/training.md, Speed)
+        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.learning_rate, fused=True)
         self.replay = FrameReplay(config.replay_size, config.memory_frames, self.controller.perception.columns,
                                   0 if place is None else place.width)
         self.rng = np.random.default_rng(config.seed)

@@ -36,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         else:
             parser.add_argument(flag, dest=f.name, type=type(default), default=None, choices=choices.get(f.name),
                                 help=f"default: {default}")
+    parser.add_argument("--device", choices=("cpu", "cuda", "auto"), default="cpu",
+                        help="where the learner's networks live: cuda needs a CUDA build of torch and a GPU "
+                             "(without them it says so and trains on the CPU); auto takes one if there is one")
     parser.add_argument("--out", type=Path, default=None, help="run directory (default runs/m<memory>_s<seed>)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its checkpoint (--steps: the new total, above the "
@@ -81,15 +84,19 @@ def main(args: argparse.Namespace) -> int:
     if not args.resume and (out / "checkpoint").exists():
         raise UserInputError(f"--out {out}: a run is already there; pass --resume to continue it or pick another")
     check_output_dir(out, "--out")
+    from training.device import DeviceChoice, resolve
     from training.train import train
 
-    result = train(config, out, resume=args.resume, progress=not args.no_progress)
+    device = resolve(DeviceChoice(args.device))
+    if device.note:
+        print(device.note)
+    result = train(config, out, resume=args.resume, progress=not args.no_progress, device=device)
     if result.interrupted:
         print(f"interrupted at step {result.steps}; checkpoint saved in {out}/checkpoint")
         print(f"resume with: mmqn train --out {out} --resume")
         return 130
     done = result.steps - result.started_at
-    print(f"trained {done} steps in {result.seconds:.0f} s ({result.rate:.0f} steps/s, {config.loop} loop), "
-          f"{result.steps} in all; run in {out}")
+    print(f"trained {done} steps in {result.seconds:.0f} s ({result.rate:.0f} steps/s, {config.loop} loop, "
+          f"{device.name}), {result.steps} in all; run in {out}")
     print(f"export with: mmqn export --run {out} (writes {out / 'mmqn.onnx'})")
     return 0

@@ -1,5 +1,6 @@
 """The two training loops (issue 17): the pipelined one repeats itself for a seed, keeps the sync
-loop's update ratio and target period, resumes, stops on Ctrl-C, and says so when its actor dies."""
+loop's update ratio and target period, resumes, stops on Ctrl-C, and says so when its actor dies;
+and `--device` falls back to the CPU in one line."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import torch
 
 from training.acting import numpy_q
 from training.config import TrainConfig, TrainConfigError
+from training.device import DeviceChoice, cuda_unavailable_reason, resolve
 from training.dqn import QNetwork
 from training.export import load_run
 from training.train import train
@@ -151,3 +153,28 @@ def test_ctrl_c_stops_a_pipelined_run_with_a_checkpoint(tmp_path):
     assert "resume with: mmqn train --out" in stdout
     state = json.loads((out / "checkpoint" / "state.json").read_text())
     assert state["step"] > 0 and "actor_rng" in state
+
+
+def test_cuda_without_a_gpu_says_so_in_one_line_and_uses_the_cpu():
+    reason = cuda_unavailable_reason()
+    if reason is None:
+        pytest.skip("this machine has CUDA: the fallback cannot be seen here")
+    for choice in (DeviceChoice.CUDA, DeviceChoice.AUTO):
+        device = resolve(choice)
+        assert device.torch.type == "cpu" and "\n" not in device.note
+        assert device.note.startswith(f"--device {choice.value}:") and "training on the CPU" in device.note
+    assert resolve(DeviceChoice.CPU).note == ""
+
+
+def test_train_device_cuda_trains_on_the_cpu_here(tmp_path):
+    if cuda_unavailable_reason() is None:
+        pytest.skip("this machine has CUDA")
+    cmd = [sys.executable, "-m", "mmqn_cli.main", "train", "--steps", "120", "--learning-starts", "64",
+           "--hidden", "8", "--eval-every", "0", "--max-episode-steps", "60", "--device", "cuda",
+           "--no-progress", "--out", str(tmp_path / "run")]
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("--device cuda:") and "training on the CPU" in lines[0]
+    assert "sync loop, cpu" in done.stdout and "Traceback" not in done.stderr

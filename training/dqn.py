@@ -43,14 +43,16 @@ class QNetwork(nn.Module):
 
 
 def td_loss(q: QNetwork, target: QNetwork, batch: Batch, gamma: float, huber_delta: float,
-            double: bool = False) -> torch.Tensor:
+            double: bool = False, device: torch.device | None = None) -> torch.Tensor:
     """Huber loss between Q(s, a) and r + gamma * max_a' Q_target(s', a') (no bootstrap at a terminal);
-    with `double`, a' = argmax Q(s', .) of the online network (van Hasselt et al. 2016)."""
-    states = torch.from_numpy(batch.states)
-    next_states = torch.from_numpy(batch.next_states)
-    actions = torch.from_numpy(batch.actions)
-    rewards = torch.from_numpy(batch.rewards)
-    terminated = torch.from_numpy(batch.terminated)
+    with `double`, a' = argmax Q(s', .) of the online network (van Hasselt et al. 2016). The
+    batch goes to `device` (the networks' own; None: where numpy's arrays are, the CPU)."""
+    def tensor(array: np.ndarray) -> torch.Tensor:
+        t = torch.from_numpy(array)
+        return t if device is None else t.to(device, non_blocking=True)
+
+    states, next_states = tensor(batch.states), tensor(batch.next_states)
+    actions, rewards, terminated = tensor(batch.actions), tensor(batch.rewards), tensor(batch.terminated)
     with torch.no_grad():
         if double:
             choice = q(next_states).argmax(dim=1, keepdim=True)
@@ -58,15 +60,16 @@ def td_loss(q: QNetwork, target: QNetwork, batch: Batch, gamma: float, huber_del
         else:
             best_next = target(next_states).max(dim=1).values
         # n-step samples carry gamma^k, 0 after a terminal
-        discounts = gamma * (1.0 - terminated) if batch.discounts is None else torch.from_numpy(batch.discounts)
+        discounts = gamma * (1.0 - terminated) if batch.discounts is None else tensor(batch.discounts)
         td_target = rewards + discounts * best_next
     predicted = q(states).gather(1, actions.unsqueeze(1)).squeeze(1)
     return F.huber_loss(predicted, td_target, delta=huber_delta)
 
 
 def dqn_update(q: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, batch: Batch, gamma: float,
-               huber_delta: float, grad_clip: float, double: bool = False) -> float:
-    loss = td_loss(q, target, batch, gamma, huber_delta, double)
+               huber_delta: float, grad_clip: float, double: bool = False,
+               device: torch.device | None = None) -> float:
+    loss = td_loss(q, target, batch, gamma, huber_delta, double, device)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     nn.utils.clip_grad_norm_(q.parameters(), grad_clip)
@@ -83,11 +86,15 @@ def optimizer_state_arrays(optimizer: torch.optim.Adam) -> dict[str, np.ndarray]
     return out
 
 
-def load_optimizer_state_arrays(optimizer: torch.optim.Adam, arrays: dict[str, np.ndarray]) -> None:
+def load_optimizer_state_arrays(optimizer: torch.optim.Adam, arrays: dict[str, np.ndarray],
+                                device: torch.device | None = None) -> None:
+    """Adam's state from optimizer_state_arrays(), onto `device` (the parameters'; a fused Adam
+    needs its step counts there too)."""
     state_dict = optimizer.state_dict()
     state: dict[int, dict[str, torch.Tensor]] = {}
     for key, value in arrays.items():
         index, name = key.split(".", 1)
-        state.setdefault(int(index), {})[name] = torch.from_numpy(np.array(value))
+        tensor = torch.from_numpy(np.array(value))
+        state.setdefault(int(index), {})[name] = tensor if device is None else tensor.to(device)
     state_dict["state"] = state
     optimizer.load_state_dict(state_dict)

@@ -4,7 +4,7 @@ Two loops (`TrainConfig.loop`, docs/training.md): `sync`, here, where the env ru
 process (gymnasium's AsyncVectorEnv) and steps while the learner updates, one step at a time;
 and `pipelined` (training/actor.py), where the worker also acts and runs whole chunks of steps
 while the learner updates on what came before. Each is seeded and reproducible for a given seed,
-and machine; a checkpoint (weights, optimizer, replay, RNG, counters) every
+machine and device; a checkpoint (weights, optimizer, replay, RNG, counters) every
 `checkpoint_every` steps and on Ctrl-C lets `resume=True` continue. The pybullet world itself
 cannot be saved: a resumed run starts a fresh episode, seeded from the step it resumes at.
 """
@@ -30,6 +30,7 @@ from training.acting import Acting, env_config
 from training.actor import run_pipelined
 from training.checkpoint import load_checkpoint, restore_rng, rng_state, save_checkpoint
 from training.config import LoopMode, TrainConfig
+from training.device import Device
 from training.dqn import QNetwork, dqn_update, load_optimizer_state_arrays, optimizer_state_arrays
 from training.evaluate import evaluate_greedy
 from training.run_log import PROGRESS_FIELDS, StopRequest, TrainResult, progress_postfix, truncate_log
@@ -49,9 +50,10 @@ def _worker_env(config: EnvConfig) -> ExplorationEnv:
 
 
 class Trainer:
-    def __init__(self, config: TrainConfig, run_dir: Path) -> None:
+    def __init__(self, config: TrainConfig, run_dir: Path, device: Device | None = None) -> None:
         self.config = config
         self.run_dir = Path(run_dir)
+        self.device = device if device is not None else Device.cpu()
         # One intra-op thread: the env worker has the other core, a 512-256 MLP at batch 32 gains
         # nothing from more, and on a busy machine torch's spinning OpenMP threads made an update
         # 25x slower (7 ms with one thread, 180 ms with two, measured beside two busy processes).
@@ -59,9 +61,9 @@ class Trainer:
         self.controller = config.controller_config()
         width = self.controller.expected_contract().width
         place = config.place_input
-        torch.manual_seed(config.seed)
-        self.q = QNetwork(width, config.hidden)
-        self.target = QNetwork(width, config.hidden)
+        torch.manual_seed(config.seed)   # the weights are drawn on the CPU whatever the device: same start
+        self.q = QNetwork(width, config.hidden).to(self.device.torch)
+        self.target = QNetwork(width, config.hidden).to(self.device.torch)
         self.target.load_state_dict(self.q.state_dict())
         # fused: one pass over the parameters per step instead of one per operation; it was
         # 40% of an update at batch 32 on this 2-core machine (docs/training.md, Speed)
@@ -78,8 +80,9 @@ class Trainer:
     # -- checkpoint ---------------------------------------------------------------------
 
     def save(self) -> None:
-        weights = with_prefix("q.", {k: v.detach().numpy() for k, v in self.q.state_dict().items()})
-        weights.update(with_prefix("target.", {k: v.detach().numpy() for k, v in self.target.state_dict().items()}))
+        weights = with_prefix("q.", {k: v.detach().cpu().numpy() for k, v in self.q.state_dict().items()})
+        weights.update(with_prefix("target.", {k: v.detach().cpu().numpy()
+                                               for k, v in self.target.state_dict().items()}))
         state = {"step": self.step, "episode": self.episode, "rng": rng_state(self.rng),
                  "torch_rng": torch.get_rng_state().tolist(), "config": self.config.to_json(), **self.extra_state()}
         save_checkpoint(self.run_dir / "checkpoint", weights=weights,
@@ -97,7 +100,7 @@ class Trainer:
                              f"(hash {saved.hash[:12]}, this run {self.config.hash[:12]})")
         self.q.load_state_dict({k: torch.from_numpy(v) for k, v in under_prefix(weights, "q.").items()})
         self.target.load_state_dict({k: torch.from_numpy(v) for k, v in under_prefix(weights, "target.").items()})
-        load_optimizer_state_arrays(self.optimizer, optimizer)
+        load_optimizer_state_arrays(self.optimizer, optimizer, self.device.torch)
         self.replay.set_state(replay)
         self.rng = restore_rng(state["rng"])
         torch.set_rng_state(torch.tensor(state["torch_rng"], dtype=torch.uint8))
@@ -110,7 +113,8 @@ class Trainer:
     def act(self) -> int:
         """The sync loop's action (training/acting.py): ε-greedy on the torch network, then the commitment."""
         with torch.no_grad():
-            q = self.q(torch.from_numpy(self.acting.state[None, :]))[0].numpy()
+            x = torch.from_numpy(self.acting.state[None, :]).to(self.device.torch)
+            q = self.q(x)[0].cpu().numpy()
         return self.acting.choose(q, self.step, self.rng)
 
     def update(self) -> float:
@@ -118,7 +122,7 @@ class Trainer:
         cfg = self.config
         batch = self.replay.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
         return dqn_update(self.q, self.target, self.optimizer, batch, cfg.gamma, cfg.huber_delta,
-                          cfg.grad_clip, cfg.double_dqn)
+                          cfg.grad_clip, cfg.double_dqn, self.device.torch)
 
     def weights(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """The online network's [out, in] weights and biases, as numpy copies (what the pipelined actor acts with)."""
@@ -245,8 +249,11 @@ def _unbatch(value) -> dict:
     return {k: np.asarray(v)[0] for k, v in value.items()}
 
 
-def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> TrainResult:
-    trainer = Trainer(config, run_dir)
+def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True,
+          device: Device | None = None) -> TrainResult:
+    """Train `config` into `run_dir` (resuming its checkpoint with `resume`) on `device` (the CPU
+    by default; training/device.py)."""
+    trainer = Trainer(config, run_dir, device)
     if resume:
         trainer.load()
     return trainer.run(progress=progress)

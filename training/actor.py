@@ -51,12 +51,32 @@ POLL_S = 1.0              # how often a learner waiting for a chunk checks the a
 CLOSE_S = 10.0            # how long the actor gets to exit before it is terminated
 
 
-def actor_main(conn: Connection, config_json: str, step: int, saved_rng: dict | None) -> None:
-    """The worker: an env, the acting pipeline and a generator; runs chunks until told to close."""
+def layer_sizes(config: TrainConfig) -> tuple[int, ...]:
+    """The network's widths, input to output (training/dqn.py's QNetwork for this config)."""
+    return (config.controller_config().expected_contract().width, *config.hidden, 3)
+
+
+def weight_views(buffer: Any, sizes: tuple[int, ...]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """[out, in] weights and [out] biases per layer, as views of one shared float32 buffer."""
+    flat = np.frombuffer(buffer, dtype=np.float32)
+    views, at = [], 0
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=False):
+        w = flat[at:at + fan_in * fan_out].reshape(fan_out, fan_in)
+        at += fan_in * fan_out
+        b = flat[at:at + fan_out]
+        at += fan_out
+        views.append((w, b))
+    return views
+
+
+def actor_main(conn: Connection, config_json: str, step: int, saved_rng: dict | None, buffer: Any) -> None:
+    """The worker: an env, the acting pipeline and a generator; runs chunks until told to close,
+    each with the weights the learner left in the shared `buffer` before sending it."""
     from hil_sim.world.env import ExplorationEnv
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # a terminal's Ctrl-C is the learner's to act on
     config = TrainConfig.from_json(config_json)
+    weights = weight_views(buffer, layer_sizes(config))
     acting = Acting(config)
     rng = restore_rng(saved_rng) if saved_rng is not None else np.random.default_rng([config.seed, ACTOR_STREAM])
     env = ExplorationEnv(env_config(config))
@@ -68,7 +88,7 @@ def actor_main(conn: Connection, config_json: str, step: int, saved_rng: dict | 
             message = conn.recv()
             if message[0] == "close":
                 return
-            _, weights, n = message
+            _, n = message
             episodes: list[dict[str, float]] = []
             for _ in range(n):
                 epsilon = acting.schedule.value(step)
@@ -99,14 +119,23 @@ class ActorProcess:
         # fork, as gymnasium's AsyncVectorEnv does for the sync loop: no re-import of the caller's
         # __main__ (a script without a main guard works), and the child never calls torch
         context = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        sizes = layer_sizes(config)
+        # The weights go through shared memory, not the pipe: pickling 1.3 MB a chunk cost 6 ms.
+        # The learner writes them only between a chunk's end and the next one's start.
+        buffer = context.RawArray("f", sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:], strict=False)))
+        self._weights = weight_views(buffer, sizes)
         self._conn, child = context.Pipe()
-        self._process = context.Process(target=actor_main, args=(child, config.to_json(), step, saved_rng),
+        self._process = context.Process(target=actor_main, args=(child, config.to_json(), step, saved_rng, buffer),
                                         name="mmqn-actor", daemon=True)
         self._process.start()
         child.close()
 
     def send(self, weights: list[tuple[np.ndarray, np.ndarray]], n: int) -> None:
-        self._conn.send(("run", weights, n))
+        """Run the next `n` steps acting with `weights`."""
+        for (w, b), (w_new, b_new) in zip(self._weights, weights, strict=True):
+            np.copyto(w, w_new)
+            np.copyto(b, b_new)
+        self._conn.send(("run", n))
 
     def receive(self) -> tuple[list[tuple], list[dict[str, float]], dict]:
         try:

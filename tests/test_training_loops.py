@@ -178,3 +178,21 @@ def test_train_device_cuda_trains_on_the_cpu_here(tmp_path):
     lines = done.stdout.splitlines()
     assert lines[0].startswith("--device cuda:") and "training on the CPU" in lines[0]
     assert "sync loop, cpu" in done.stdout and "Traceback" not in done.stderr
+
+
+def test_a_precomputed_target_maximum_gives_the_same_loss():
+    from controller.learning.replay import Batch
+    from training.dqn import best_next_values, td_loss
+
+    torch.manual_seed(5)
+    q, target = QNetwork(8, (6,)), QNetwork(8, (6,))
+    rng = np.random.default_rng(5)
+    batch = Batch(rng.random((64, 8), dtype=np.float32), rng.integers(0, 3, 64), rng.random(64, dtype=np.float32),
+                  rng.random((64, 8), dtype=np.float32), (rng.random(64) < 0.1).astype(np.float32))
+    best = best_next_values(target, batch.next_states)
+    for part in (slice(0, 32), slice(32, 64)):
+        piece = Batch(*(a[part] for a in batch[:5]))
+        assert td_loss(q, target, piece, 0.9, 1.0, best_next=best[part]).item() == pytest.approx(
+            td_loss(q, target, piece, 0.9, 1.0).item(), rel=1e-6)
+    with pytest.raises(ValueError, match="double"):
+        td_loss(q, target, piece, 0.9, 1.0, double=True, best_next=best[part])

@@ -172,7 +172,7 @@ class Learner(Protocol):
     actor_rng: dict | None
 
     def weights(self) -> list[tuple[np.ndarray, np.ndarray]]: ...
-    def update(self) -> float: ...
+    def updates(self, m: int) -> float: ...
     def sync_target(self) -> None: ...
     def evaluate(self) -> None: ...
     def save(self) -> None: ...
@@ -193,12 +193,17 @@ def run_pipelined(trainer: Learner, progress: bool) -> TrainResult:
         while trainer.step < cfg.total_steps and not stop.requested:
             n = min(cfg.pipeline_chunk, cfg.total_steps - trainer.step)
             actor.send(trainer.weights(), n)
-            for k in range(n):              # this chunk's updates, as the sync loop makes them at these steps
+            pending = 0   # this chunk's updates, at the steps the sync loop makes them, in runs between target copies
+            for k in range(n):
                 s = trainer.step + k
                 if s >= cfg.learning_starts and s % cfg.train_every == 0:
-                    loss = trainer.update()
+                    pending += 1
                 if (s + 1) % cfg.target_update_every == 0:
+                    if pending:
+                        loss, pending = trainer.updates(pending), 0
                     trainer.sync_target()
+            if pending:
+                loss = trainer.updates(pending)
             events, episodes, trainer.actor_rng = actor.receive()
             _store(trainer, events)
             before, trainer.step = trainer.step, trainer.step + n

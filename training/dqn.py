@@ -43,22 +43,29 @@ class QNetwork(nn.Module):
 
 
 def td_loss(q: QNetwork, target: QNetwork, batch: Batch, gamma: float, huber_delta: float,
-            double: bool = False, device: torch.device | None = None) -> torch.Tensor:
+            double: bool = False, device: torch.device | None = None,
+            best_next: torch.Tensor | None = None) -> torch.Tensor:
     """Huber loss between Q(s, a) and r + gamma * max_a' Q_target(s', a') (no bootstrap at a terminal);
     with `double`, a' = argmax Q(s', .) of the online network (van Hasselt et al. 2016). The
-    batch goes to `device` (the networks' own; None: where numpy's arrays are, the CPU)."""
+    batch goes to `device` (the networks' own; None: where numpy's arrays are, the CPU).
+    `best_next`: max_a' Q_target(s', a') already computed for this batch (best_next_values), not
+    with `double`."""
     def tensor(array: np.ndarray) -> torch.Tensor:
         t = torch.from_numpy(array)
         return t if device is None else t.to(device, non_blocking=True)
 
-    states, next_states = tensor(batch.states), tensor(batch.next_states)
+    states = tensor(batch.states)
     actions, rewards, terminated = tensor(batch.actions), tensor(batch.rewards), tensor(batch.terminated)
     with torch.no_grad():
-        if double:
+        if best_next is not None:
+            if double:
+                raise ValueError("best_next: a precomputed target maximum cannot serve double DQN")
+        elif double:
+            next_states = tensor(batch.next_states)
             choice = q(next_states).argmax(dim=1, keepdim=True)
             best_next = target(next_states).gather(1, choice).squeeze(1)
         else:
-            best_next = target(next_states).max(dim=1).values
+            best_next = target(tensor(batch.next_states)).max(dim=1).values
         # n-step samples carry gamma^k, 0 after a terminal
         discounts = gamma * (1.0 - terminated) if batch.discounts is None else tensor(batch.discounts)
         td_target = rewards + discounts * best_next
@@ -66,10 +73,18 @@ def td_loss(q: QNetwork, target: QNetwork, batch: Batch, gamma: float, huber_del
     return F.huber_loss(predicted, td_target, delta=huber_delta)
 
 
+def best_next_values(target: QNetwork, next_states: np.ndarray, device: torch.device | None = None) -> torch.Tensor:
+    """max_a' Q_target(s', a') for many next states in one pass (the pipelined loop computes a
+    whole chunk's batches at once: the target network does not change between its copies)."""
+    with torch.no_grad():
+        x = torch.from_numpy(next_states)
+        return target(x if device is None else x.to(device)).max(dim=1).values
+
+
 def dqn_update(q: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, batch: Batch, gamma: float,
                huber_delta: float, grad_clip: float, double: bool = False,
-               device: torch.device | None = None) -> float:
-    loss = td_loss(q, target, batch, gamma, huber_delta, double, device)
+               device: torch.device | None = None, best_next: torch.Tensor | None = None) -> float:
+    loss = td_loss(q, target, batch, gamma, huber_delta, double, device, best_next)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     nn.utils.clip_grad_norm_(q.parameters(), grad_clip)

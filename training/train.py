@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import math
 import signal
 import time
 from dataclasses import replace
@@ -22,7 +23,7 @@ from typing import TextIO
 import numpy as np
 import torch
 
-from controller.learning.replay import FrameReplay
+from controller.learning.replay import Batch, FrameReplay
 from controller.state_keys import under_prefix, with_prefix
 from hil_sim.world.env import EnvConfig, ExplorationEnv
 from hil_sim.world.vector import vector_env
@@ -31,7 +32,13 @@ from training.actor import run_pipelined
 from training.checkpoint import load_checkpoint, restore_rng, rng_state, save_checkpoint
 from training.config import LoopMode, TrainConfig
 from training.device import Device
-from training.dqn import QNetwork, dqn_update, load_optimizer_state_arrays, optimizer_state_arrays
+from training.dqn import (
+    QNetwork,
+    best_next_values,
+    dqn_update,
+    load_optimizer_state_arrays,
+    optimizer_state_arrays,
+)
 from training.evaluate import evaluate_greedy
 from training.run_log import PROGRESS_FIELDS, StopRequest, TrainResult, progress_postfix, truncate_log
 
@@ -123,6 +130,22 @@ class Trainer:
         batch = self.replay.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
         return dqn_update(self.q, self.target, self.optimizer, batch, cfg.gamma, cfg.huber_delta,
                           cfg.grad_clip, cfg.double_dqn, self.device.torch)
+
+    def updates(self, m: int) -> float:
+        """m DQN updates, their batches drawn at once from the replay and their target values
+        computed in one pass: what the pipelined loop makes between two target copies, while
+        neither the replay nor the target network changes. The last loss."""
+        cfg = self.config
+        size = cfg.batch_size
+        drawn = self.replay.sample(size * m, self.rng, cfg.n_step, cfg.gamma)
+        best = None if cfg.double_dqn else best_next_values(self.target, drawn.next_states, self.device.torch)
+        loss = math.nan
+        for k in range(m):
+            part = slice(k * size, (k + 1) * size)
+            batch = Batch(*(None if a is None else a[part] for a in drawn))
+            loss = dqn_update(self.q, self.target, self.optimizer, batch, cfg.gamma, cfg.huber_delta, cfg.grad_clip,
+                              cfg.double_dqn, self.device.torch, None if best is None else best[part])
+        return loss
 
     def weights(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """The online network's [out, in] weights and biases, as numpy copies (what the pipelined actor acts with)."""

@@ -51,7 +51,8 @@ class PerceptionStateEnv(gym.Env):
         self.inner.close()
 
 
-def train_sb3_dqn(config: TrainConfig, out: Path, progress: bool = False):
+def train_sb3_dqn(config: TrainConfig, out: Path | None, progress: bool = False, callback=None):
+    """SB3's DQN with our settings; saved to `out` unless None (the training bench only times it)."""
     from stable_baselines3 import DQN
 
     env = PerceptionStateEnv(config)
@@ -64,12 +65,15 @@ def train_sb3_dqn(config: TrainConfig, out: Path, progress: bool = False):
         max_grad_norm=config.grad_clip, policy_kwargs={"net_arch": list(config.hidden)}, seed=config.seed,
         device="cpu", verbose=0,
     )
-    model.learn(total_timesteps=config.total_steps, progress_bar=progress)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    buffer = io.BytesIO()   # saved whole, then renamed into place: never half a model file
-    model.save(buffer)
-    write_atomic(out, buffer.getvalue())
-    env.close()
+    try:
+        model.learn(total_timesteps=config.total_steps, progress_bar=progress, callback=callback)
+    finally:
+        env.close()
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        buffer = io.BytesIO()   # saved whole, then renamed into place: never half a model file
+        model.save(buffer)
+        write_atomic(out, buffer.getvalue())
     return model
 
 

@@ -30,18 +30,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def check_runs(base, memories: list[int], seeds: list[int], out: Path) -> None:
     """Every run the sweep would resume, read in full and compared with the sweep's config,
     before any training starts (a damaged checkpoint or another config is one line)."""
-    from training.sweep import run_dir
+    from training.sweep import sweep_trials
 
-    for memory in memories:
-        for seed in seeds:
-            run = run_dir(out, memory, seed)
-            if not (run / "checkpoint").exists():
-                continue
-            saved, _ = read_run(run, "--out")
-            wanted = replace(base, memory_frames=memory, seed=seed)
-            if replace(saved, total_steps=wanted.total_steps) != wanted:
-                raise UserInputError(f"--out {out}: {run} was trained with another config than this sweep's "
-                                     f"(hash {saved.hash[:12]}, this sweep {wanted.hash[:12]}); pick another --out")
+    for trial in sweep_trials(base, memories, seeds, out):
+        run, wanted = trial.run, trial.config
+        if not (run / "checkpoint").exists():
+            continue
+        saved, _ = read_run(run, "--out")
+        if replace(saved, total_steps=wanted.total_steps) != wanted:
+            raise UserInputError(f"--out {out}: {run} was trained with another config than this sweep's "
+                                 f"(hash {saved.hash[:12]}, this sweep {wanted.hash[:12]}); pick another --out")
 
 
 def main(args: argparse.Namespace) -> int:

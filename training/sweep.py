@@ -1,6 +1,7 @@
 """The paper's Figure 6: average reward per episode against steps, per memory size.
 
-`run_sweep` trains every (memory size, seed) pair (resuming any run left unfinished) and
+`run_sweep` trains every (memory size, seed) pair here (resuming any run left unfinished;
+training/sweep_ray.py runs the same trials as Ray tasks) and
 `plot_figure6` draws the mean over seeds with a 95% confidence band: left every memory
 size, right memory 0 against 5, as the paper's two panels.
 """
@@ -10,17 +11,45 @@ from __future__ import annotations
 import csv
 import json
 import warnings
-from dataclasses import replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from controller.validation import write_atomic
 from training.config import TrainConfig
 
+if TYPE_CHECKING:   # training.train imports torch: only a trial's run needs it
+    from training.train import TrainResult
+
 
 def run_dir(out: Path, memory: int, seed: int) -> Path:
     return out / f"m{memory}_s{seed}"
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One (memory size, seed) run of a sweep: its config and the directory it trains into."""
+    memory: int
+    seed: int
+    config: TrainConfig
+    run: Path
+
+    @property
+    def name(self) -> str:
+        return self.run.name
+
+
+def sweep_trials(base: TrainConfig, memories: list[int], seeds: list[int], out: Path) -> list[Trial]:
+    """Every trial of the sweep, in the order the local backend trains them (memory-major)."""
+    return [Trial(memory, seed, replace(base, memory_frames=memory, seed=seed), run_dir(out, memory, seed))
+            for memory in memories for seed in seeds]
+
+
+def has_checkpoint(run: Path) -> bool:
+    return (run / "checkpoint" / "state.json").is_file()
 
 
 def finished(run: Path, total_steps: int) -> bool:
@@ -28,17 +57,26 @@ def finished(run: Path, total_steps: int) -> bool:
     return state.is_file() and int(json.loads(state.read_text())["step"]) >= total_steps
 
 
-def run_sweep(base: TrainConfig, memories: list[int], seeds: list[int], out: Path, progress: bool = True) -> None:
-    from training.train import train
+def run_trial(trial: Trial, progress: bool = True, train_fn: Callable[..., TrainResult] | None = None
+              ) -> TrainResult | None:
+    """Train one trial into its run directory; None if it had already finished. Whether to
+    resume is decided here, when the trial starts, not when it was queued: a trial retried
+    after its worker died resumes from the checkpoint the lost attempt left."""
+    if finished(trial.run, trial.config.total_steps):
+        return None
+    if train_fn is None:
+        from training.train import train as train_fn
+    return train_fn(trial.config, trial.run, resume=has_checkpoint(trial.run), progress=progress)
 
-    for memory in memories:
-        for seed in seeds:
-            run = run_dir(out, memory, seed)
-            if finished(run, base.total_steps):
-                continue
-            config = replace(base, memory_frames=memory, seed=seed)
-            resume = (run / "checkpoint" / "state.json").is_file()
-            train(config, run, resume=resume, progress=progress)
+
+def run_sweep(base: TrainConfig, memories: list[int], seeds: list[int], out: Path, progress: bool = True) -> None:
+    """The local backend: every trial here, one after the other. A Ctrl-C stops the trial it
+    lands in (which saves its checkpoint, training/train.py) and the sweep with it: the next
+    sweep skips the finished trials and resumes that one."""
+    for trial in sweep_trials(base, memories, seeds, out):
+        result = run_trial(trial, progress)
+        if result is not None and result.interrupted:
+            raise KeyboardInterrupt
 
 
 def episode_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:

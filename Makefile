@@ -21,7 +21,8 @@ $(VENV)/.stamp-%: pyproject.toml | $(PY)
 
 comma := ,
 SIM_EXTRAS  := sim+ros
-FULL_EXTRAS := sim+ros+train+dev
+# cluster (ray) is for `mmqn sweep --backend ray` and its tests: make test has it, make demo does not.
+FULL_EXTRAS := sim+ros+train+cluster+dev
 
 venv: $(VENV)/.stamp-$(FULL_EXTRAS)
 

@@ -39,7 +39,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "torch": "train", "stable_baselines3": "train", "tensorboard": "train", "tqdm": "sim",
     "pybullet": "sim", "scipy": "sim", "gymnasium": "sim", "matplotlib": "sim", "mcap": "sim", "mcap_ros2": "sim",
     "rclpy": "ros", "sensor_msgs": "ros", "geometry_msgs": "ros", "std_msgs": "ros", "nav_msgs": "ros",
-    "diagnostic_msgs": "ros", "std_srvs": "ros", "filterpy": "dev",
+    "diagnostic_msgs": "ros", "std_srvs": "ros", "filterpy": "dev", "ray": "cluster",
 }
 # Commands that need the train extra (torch or Stable-Baselines3): the README's table says so.
 NEEDS_TRAIN = ("train", "sb3", "sweep", "export", "bench")

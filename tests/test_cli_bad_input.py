@@ -178,16 +178,17 @@ def test_a_command_needing_torch_says_which_extra_in_one_line(files, line):
     assert sorted(p.name for p in files["dir"].iterdir()) == before, "something was made before the answer"
 
 
-TRAIN_ONLY = tuple(m for m, extra in EXTRA_OF_MODULE.items() if extra == "train")   # matplotlib, tqdm: in sim too
+# The extras `make demo` leaves out: torch and Stable-Baselines3 (matplotlib, tqdm: in sim too), and ray.
+NOT_IN_DEMO = tuple(m for m, extra in EXTRA_OF_MODULE.items() if extra in ("train", "cluster"))
 
 
 def test_eval_runs_without_the_train_extra(tmp_path):
     out = mmqn("eval", SHIPPED, "--episodes", "1", "--steps", "5", "--families", "rooms",
-               "--out", tmp_path / "e.json", block=TRAIN_ONLY)
+               "--out", tmp_path / "e.json", block=NOT_IN_DEMO)
     assert out.returncode == 0, out.stderr
     assert "mmqn (memory 5)" in out.stdout and (tmp_path / "e.json").is_file()
     long = mmqn("eval", SHIPPED, "--long-run", "--steps", "5", "--maps-per-family", "1", "--families", "rooms",
-                block=TRAIN_ONLY)
+                block=NOT_IN_DEMO)
     assert long.returncode == 0 and "worst map" in long.stdout, long.stderr
 
 
@@ -203,7 +204,7 @@ def test_the_other_commands_import_no_train_extra():
     assert set(lazy) | set(NEEDS_TRAIN) == set(COMMANDS)
     modules = [COMMANDS[c][0] for c in lazy] + [m for ms in lazy.values() for m in ms]
     code = ("import importlib, sys\n"
-            f"for m in {TRAIN_ONLY!r}:\n    sys.modules[m] = None\n"
+            f"for m in {NOT_IN_DEMO!r}:\n    sys.modules[m] = None\n"
             f"for m in {modules!r}:\n    importlib.import_module(m)\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
                          env={**os.environ, "PYTHONPATH": str(ROOT)})
@@ -211,11 +212,11 @@ def test_the_other_commands_import_no_train_extra():
 
 
 def test_every_extra_module_maps_to_its_pyproject_extra():
-    """EXTRA_OF_MODULE names, for each package of the sim, ros and train extras, the module it
-    installs: a package added to an extra without a line there would give a traceback again."""
+    """EXTRA_OF_MODULE names, for each package of the sim, ros, train and cluster extras, the module
+    it installs: a package added to an extra without a line there would give a traceback again."""
     tomllib = pytest.importorskip("tomllib")   # Python >= 3.11
     extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
-    for extra in ("sim", "ros", "train"):
+    for extra in ("sim", "ros", "train", "cluster"):
         for requirement in extras[extra]:
             dist = re.split(r"[\s\[;<>=!~]", requirement, maxsplit=1)[0].lower()
             module = {"mcap-ros2-support": "mcap_ros2"}.get(dist, dist.removeprefix("ros-jazzy-").replace("-", "_"))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,6 +25,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--visit-reward", type=float, default=0.0,
                         help="the reward for ground new to the place memory (needs --place-cells)")
     parser.add_argument("--plot-only", action="store_true", help="only summarise and plot the runs already there")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="local: the runs one after the other here; ray: each run a Ray task, on a local "
+                             "Ray of this machine's CPUs or the cluster at --address (the cluster extra)")
+    parser.add_argument("--address", metavar="HOST:PORT",
+                        help="with --backend ray: a running Ray cluster's head (`ray start --head --port=6379`), "
+                             "or auto; --out must be on storage every node mounts at the same path")
     parser.add_argument("--no-progress", action="store_true")
 
 
@@ -42,8 +49,25 @@ def check_runs(base, memories: list[int], seeds: list[int], out: Path) -> None:
                                  f"(hash {saved.hash[:12]}, this sweep {wanted.hash[:12]}); pick another --out")
 
 
+def check_backend(args: argparse.Namespace) -> None:
+    """--backend and --address, before any work: the address only with ray, in the form Ray
+    takes, and a head answering there. Ray itself (the cluster extra) is required first."""
+    if args.address is not None and args.backend != "ray":
+        raise UserInputError(f"--address {args.address}: expected only with --backend ray "
+                             f"(--backend {args.backend} trains here)")
+    if args.backend != "ray" or args.plot_only:
+        return
+    require("ray")        # the cluster extra: missing, it is one line (mmqn_cli.main)
+    if args.address is not None:
+        from training.sweep_ray import check_reachable
+
+        check_reachable(args.address)
+
+
 def main(args: argparse.Namespace) -> int:
-    if not args.plot_only:   # plotting the runs already there needs no torch
+    check_backend(args)
+    # Plotting the runs already there needs no torch, nor does a driver whose cluster trains.
+    if not args.plot_only and not (args.backend == "ray" and args.address is not None):
         require("torch")     # the train extra: missing, it is the first thing said
     from training.sweep import final_table, plot_figure6, run_sweep, summarise
 
@@ -54,14 +78,32 @@ def main(args: argparse.Namespace) -> int:
     if len(set(args.seeds)) != len(args.seeds) or any(s < 0 for s in args.seeds):
         raise UserInputError(f"--seeds {args.seeds}: expected distinct seeds >= 0")
     out = check_output_dir(args.out, "--out")
+    failed: dict[str, str] = {}   # a Ray sweep's trials that failed, with their errors
     if not args.plot_only:
         check_runs(base, args.memory, args.seeds, out)
-        run_sweep(base, args.memory, args.seeds, out, progress=not args.no_progress)
+        if args.backend == "ray":
+            from training.sweep_ray import run_sweep_ray
+
+            failed = run_sweep_ray(base, args.memory, args.seeds, out, address=args.address,
+                                   progress=not args.no_progress).failed
+        else:
+            run_sweep(base, args.memory, args.seeds, out, progress=not args.no_progress)
     summary = summarise(out, args.memory, args.seeds, args.steps)
     if not summary["memory"]:
+        if failed:
+            return failed_trials(failed, len(args.memory) * len(args.seeds))
         raise UserInputError(f"--out {out}: no finished or started runs to plot")
     write_atomic(out / "figure6.json", json.dumps(summary, indent=1) + "\n")   # results: replaced each time
     plot_figure6(summary, out / "figure6.png")
     print("\n".join(final_table(summary)))
     print(f"wrote {out / 'figure6.png'} and {out / 'figure6.json'}")
-    return 0
+    return failed_trials(failed, len(args.memory) * len(args.seeds)) if failed else 0
+
+
+def failed_trials(failed: dict[str, str], total: int) -> int:
+    """A Ray sweep's failed trials, one line each, and exit status 1: not every trial finished
+    (the figure above is of the runs there). Running the sweep again retries them."""
+    print(f"mmqn sweep: {len(failed)} of {total} trials failed (run the sweep again to retry them):", file=sys.stderr)
+    for name, line in failed.items():
+        print(f"  {name}: {line}", file=sys.stderr)
+    return 1

@@ -59,7 +59,7 @@ HOST_ONLY_MODULES = {
     "test_quiet_output": "pybullet, torch",
     "test_ros_conversions": "rclpy", "test_sensors": "pybullet",
     "test_baselines": "training", "test_sweep_eval": "training", "test_training": "torch", "test_world": "pybullet",
-    "test_training_place": "torch, hil_sim",
+    "test_training_place": "torch, hil_sim", "test_sweep_ray": "ray, torch",
 }
 HOST_ONLY_TESTS = {
     "test_policy.py::test_parity_with_torch_sequential": "torch",

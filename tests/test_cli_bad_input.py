@@ -178,6 +178,16 @@ def test_a_command_needing_torch_says_which_extra_in_one_line(files, line):
     assert sorted(p.name for p in files["dir"].iterdir()) == before, "something was made before the answer"
 
 
+def test_a_sweep_on_ray_says_a_missing_ray_or_an_address_without_it_in_one_line(files):
+    out_dir = files["dir"] / "ray_sweep"
+    alone = mmqn("sweep", "--address", "10.0.0.5:6379", "--steps", "2000", "--out", out_dir)
+    assert "--address 10.0.0.5:6379: expected only with --backend ray" in error_line(alone, "sweep")
+    missing = mmqn("sweep", "--backend", "ray", "--steps", "2000", "--out", out_dir, block=("ray",))
+    message = error_line(missing, "sweep")
+    assert "needs the cluster extra (ray is not installed)" in message and "make venv" in message, message
+    assert not out_dir.exists(), "something was made before the answer"
+
+
 # The extras `make demo` leaves out: torch and Stable-Baselines3 (matplotlib, tqdm: in sim too), and ray.
 NOT_IN_DEMO = tuple(m for m, extra in EXTRA_OF_MODULE.items() if extra in ("train", "cluster"))
 

@@ -24,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a place input of N x N visit cells for every run (0: frames only, the paper's)")
     parser.add_argument("--visit-reward", type=float, default=0.0,
                         help="the reward for ground new to the place memory (needs --place-cells)")
+    parser.add_argument("--loop", choices=("sync", "pipelined"), default="sync",
+                        help="each run's training loop (docs/training.md, Throughput)")
     parser.add_argument("--plot-only", action="store_true", help="only summarise and plot the runs already there")
     parser.add_argument("--backend", choices=("local", "ray"), default="local",
                         help="local: the runs one after the other here; ray: each run a Ray task, on a local "
@@ -72,7 +74,7 @@ def main(args: argparse.Namespace) -> int:
     from training.sweep import final_table, plot_figure6, run_sweep, summarise
 
     base = train_config(total_steps=args.steps, turn_commitment=not args.no_turn_commitment,
-                        place_cells=args.place_cells, visit_reward=args.visit_reward)  # validated here
+                        place_cells=args.place_cells, visit_reward=args.visit_reward, loop=args.loop)  # checked here
     for m in args.memory:
         train_config(memory_frames=m)            # and every memory size, before any work
     if len(set(args.seeds)) != len(args.seeds) or any(s < 0 for s in args.seeds):

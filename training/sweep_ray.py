@@ -35,7 +35,7 @@ import ray
 from ray.exceptions import RayError, RayTaskError, TaskCancelledError, WorkerCrashedError
 
 from controller.errors import UserInputError
-from training.config import TrainConfig
+from training.config import LoopMode, TrainConfig
 from training.sweep import Trial, finished, run_trial, sweep_trials
 
 MAX_RETRIES = 3          # a trial's worker may die this many times before the trial is failed
@@ -179,6 +179,12 @@ def _finished_line(name: str, result: dict) -> str:
     return f"{name}: finished, {result['steps']} steps ({result['seconds']:.0f} s{resumed}{retried})"
 
 
+def cpus_per_trial(config: TrainConfig) -> int:
+    """What Ray reserves for one trial: the pipelined loop keeps its learner and its acting env
+    worker busy at once (docs/training.md, Throughput), the sync loop about one core's worth."""
+    return 2 if config.loop_mode is LoopMode.PIPELINED else 1
+
+
 def run_sweep_ray(base: TrainConfig, memories: list[int], seeds: list[int], out: Path, *,
                   address: str | None = None, num_cpus: int | None = None, progress: bool = True,
                   max_retries: int = MAX_RETRIES, train_fn: Callable | None = None,
@@ -201,7 +207,8 @@ def run_sweep_ray(base: TrainConfig, memories: list[int], seeds: list[int], out:
         (out / MARKER).write_text(marker + "\n")
         board = _Board.remote()
         for t in todo:
-            ref = _trial_task.options(name=f"mmqn-sweep-{t.name}", max_retries=max_retries, retry_exceptions=False)
+            ref = _trial_task.options(name=f"mmqn-sweep-{t.name}", num_cpus=cpus_per_trial(t.config),
+                                      max_retries=max_retries, retry_exceptions=False)
             refs[ref.remote(t, marker, board, train_fn)] = t
         _wait(refs, board, outcome, len(trials), progress, say, poll_s, max_retries)
     except KeyboardInterrupt:

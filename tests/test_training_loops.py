@@ -196,3 +196,19 @@ def test_a_precomputed_target_maximum_gives_the_same_loss():
             td_loss(q, target, piece, 0.9, 1.0).item(), rel=1e-6)
     with pytest.raises(ValueError, match="double"):
         td_loss(q, target, piece, 0.9, 1.0, double=True, best_next=best[part])
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1.0, 100.0])
+def test_clip_gradients_is_torchs_clip_bit_for_bit(scale):
+    from training.dqn import clip_gradients
+
+    torch.manual_seed(7)
+    a, b = QNetwork(10, (8,)), QNetwork(10, (8,))
+    b.load_state_dict(a.state_dict())
+    for pa, pb in zip(a.parameters(), b.parameters(), strict=True):
+        pa.grad = torch.randn_like(pa) * scale
+        pb.grad = pa.grad.clone()
+    torch.nn.utils.clip_grad_norm_(list(a.parameters()), 10.0)
+    clip_gradients(list(b.parameters()), 10.0)
+    for pa, pb in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(pa.grad, pb.grad)

@@ -81,13 +81,21 @@ def best_next_values(target: QNetwork, next_states: np.ndarray, device: torch.de
         return target(x if device is None else x.to(device)).max(dim=1).values
 
 
+def clip_gradients(parameters: list[nn.Parameter], max_norm: float) -> None:
+    """torch's clip_grad_norm_, bit for bit, without its pass over every gradient when the scale
+    would be 1 (most updates): the clip coefficient max_norm / (norm + 1e-6) is clamped at 1."""
+    norm = nn.utils.get_total_norm([p.grad for p in parameters if p.grad is not None])
+    if max_norm / (float(norm) + 1e-6) < 1.0:
+        nn.utils.clip_grads_with_norm_(parameters, max_norm, norm)
+
+
 def dqn_update(q: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, batch: Batch, gamma: float,
                huber_delta: float, grad_clip: float, double: bool = False,
                device: torch.device | None = None, best_next: torch.Tensor | None = None) -> float:
     loss = td_loss(q, target, batch, gamma, huber_delta, double, device, best_next)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
-    nn.utils.clip_grad_norm_(q.parameters(), grad_clip)
+    clip_gradients(list(q.parameters()), grad_clip)
     optimizer.step()
     return float(loss.detach())
 

@@ -81,9 +81,11 @@ def _sb3_rate(config: TrainConfig) -> float:
 
 
 def run(quick: bool = False) -> list[Result]:
-    steps = 2_000 if quick else 6_000
-    config = TrainConfig(total_steps=steps, learning_starts=500, eval_every=0, checkpoint_every=10**9,
-                         max_episode_steps=500)
+    # quick (the CLI test's smoke run): three logged episodes after learning starts, as the full
+    # run has more of; the ratios are only meaningful from the full run
+    steps, episode = (1_000, 250) if quick else (6_000, 500)
+    config = TrainConfig(total_steps=steps, learning_starts=300 if quick else 500, eval_every=0,
+                         checkpoint_every=10**9, max_episode_steps=episode)
     sb3 = _sb3_rate(config)   # first: our trainer sets torch to one thread for the process
     sync = _loop_rate(config)
     pipelined = _loop_rate(replace(config, loop="pipelined"))

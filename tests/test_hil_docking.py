@@ -132,6 +132,7 @@ def cycles(tmp: Path, duration: float, dock: str = "start_room", timeout: float 
         return finish(tmp, controller, hil, timeout), placed
 
 
+@pytest.mark.timeout(540)   # above its own 480 s backstop below: the module's 240 s cut it short on a slow host
 def test_two_full_cycles_with_learning_continuous_across_charges(tmp_path):
     """The cycle and the learning state's continuity across charges, with the map's own dock
     rooms away: the robot starts on it, undocks knowing where home is, and goes home along its

@@ -81,6 +81,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-after-homing", action="store_true",
                         help="end the run once the robot, sent home, reaches CHARGING or HUMAN_ASSIST (a trip "
                              "home that began is followed past --duration, 900 s at most)")
+    parser.add_argument("--stop-after-cycles", type=int, default=None, metavar="N",
+                        help="end the run once the controller has made N charge cycles (LOW_BATTERY, "
+                             "through a charge, back to EXPLORING from UNDOCKING), or at --duration if sooner")
     parser.add_argument("--print-summary", action="store_true", help="print the summary JSON when done")
 
 
@@ -149,6 +152,11 @@ def build_config(args: argparse.Namespace):
     battery, dock = _battery_and_dock(args)
     dock_pose, start_pose = _poses(args)
     send_home = _send_home(args)
+    cycles = args.stop_after_cycles
+    if cycles is not None and cycles < 1:
+        raise UserInputError(f"--stop-after-cycles {cycles}: expected a number of charge cycles >= 1")
+    if cycles is not None and args.no_dock:
+        raise UserInputError(f"--stop-after-cycles {cycles}: expected a dock to charge at, found --no-dock")
     relative = [spec for spec, f in zip(args.fault, faults, strict=True) if f.after_send_home]
     if relative and send_home is None:
         raise UserInputError(f"--fault {relative[0]!r}: a home+ time counts from --send-home-far's event; "
@@ -165,6 +173,7 @@ def build_config(args: argparse.Namespace):
         lockstep_timeout_s=args.lockstep_timeout,
         wait_s=args.wait, controller_node=args.controller_node, battery=battery, dock=dock, dock_pose=dock_pose,
         start_pose=start_pose, odom_drift=odom_drift, start_docked=args.start == "docked", send_home=send_home,
+        stop_after_cycles=cycles,
     )
 
 

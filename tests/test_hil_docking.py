@@ -104,13 +104,15 @@ def finish(tmp: Path, controller: Process, hil: Process, timeout: float = 150.0,
 DOCKS = ("start_room", "map", "map_defaults")
 
 
-def cycles(tmp: Path, duration: float, dock: str = "start_room", timeout: float = 150.0) -> tuple[Run, DockSite]:
+def cycles(tmp: Path, duration: float, dock: str = "start_room", timeout: float = 150.0,
+           stop_after: int | None = None) -> tuple[Run, DockSite]:
     """rooms 10001, the fast battery, low 0.85 and resume 0.9, learning on, for `duration` sim s:
     the cycle test's run (and the long run's). `dock` "start_room": the dock stood in the start
     room, the robot at the map's start; "map": the map's own dock, the robot starting on it
     (`--start docked`), so it undocks knowing where home is. Exploring spends 5% of the pack
     between charges (about 20 sim s), so with the start-room dock the robot is mostly still in
-    the dock's room when it seeks: the learned policy finds no dock rooms away (docs/docking.md)."""
+    the dock's room when it seeks: the learned policy finds no dock rooms away (docs/docking.md).
+    `stop_after`: end the run at that many charge cycles (`--stop-after-cycles`)."""
     family, seed = "rooms", 10_001
     wc = WorldConfig(family=family)
     grid = generate_map(family, seed, wc.map)
@@ -128,23 +130,28 @@ def cycles(tmp: Path, duration: float, dock: str = "start_room", timeout: float 
         found = start_room_dock(grid, wc.robot.radius)
         assert found is not None, "no wall in the start room takes a dock"
         placed, dock_args = found, ("--dock-pose", format_pose((found.x, found.y, found.yaw)))
+    if stop_after is not None:
+        dock_args = (*dock_args, "--stop-after-cycles", str(stop_after))
     with docking_run(tmp, family, seed, duration, (*battery, *dock_args), params) as (_, controller, hil):
         return finish(tmp, controller, hil, timeout), placed
 
 
-@pytest.mark.timeout(540)   # above its own 480 s backstop below: the module's 240 s cut it short on a slow host
-def test_two_full_cycles_with_learning_continuous_across_charges(tmp_path):
+def test_five_full_cycles_with_learning_continuous_across_charges(tmp_path):
     """The cycle and the learning state's continuity across charges, with the map's own dock
     rooms away: the robot starts on it, undocks knowing where home is, and goes home along its
-    trail each time (docs/docking.md, Homing)."""
-    run, placed = cycles(tmp_path, 1200, "map", timeout=480.0)   # a backstop: 1,200 sim s, lockstep
+    trail each time (docs/docking.md, Homing). The run ends at its fifth cycle (about 290 sim s,
+    a minute of wall time here; 1,200 sim s is a backstop): the on-robot learner's first update
+    comes after 300 transitions, about the fourth cycle's."""
+    run, placed = cycles(tmp_path, 1200, "map", timeout=220.0, stop_after=5)
     path = [(a, b) for a, b, _, _ in run.transitions]
     cycle = [("EXPLORING", "LOW_BATTERY"), ("LOW_BATTERY", "SEEKING_DOCK"), ("SEEKING_DOCK", "DOCKING"),
              ("DOCKING", "CHARGING"), ("CHARGING", "UNDOCKING"), ("UNDOCKING", "EXPLORING")]
     text = " ".join(f"{a}>{b}" for a, b in path)
-    assert text.count(" ".join(f"{a}>{b}" for a, b in cycle)) >= 2, f"fewer than two full cycles:\n{text}"
+    assert text.count(" ".join(f"{a}>{b}" for a, b in cycle)) >= 5, f"fewer than five full cycles:\n{text}"
+    assert run.summary["docking"]["charge_cycles"] == 5 and run.summary["status"] == "completed", run.summary["docking"]
+    assert run.summary["sim_seconds"] < 1200 - 1, "the run went to its backstop, not its fifth cycle"
     assert all(battery != "unknown" for *_, battery in run.transitions), "every transition logs the battery"
-    assert run.summary["docking"]["dockings"] >= 2
+    assert run.summary["docking"]["dockings"] >= 5
 
     # Learning state continuous across the charges: each pause's checkpoint has more policy steps,
     # more transitions in the replay and more updates than the one before; nothing restarts.

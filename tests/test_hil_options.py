@@ -133,6 +133,8 @@ def test_the_start_room_dock_is_not_seen_through_aligned_doorways():
     (["--send-home-far", "6", "--send-home-battery", "1"], "--send-home-battery 1: expected a fraction in (0, 1)"),
     (["--send-home-battery", "0.5"], "--send-home-battery: expected --send-home-far METRES with it"),
     (["--stop-after-homing"], "--stop-after-homing: expected --send-home-far METRES with it"),
+    (["--stop-after-cycles", "0"], "--stop-after-cycles 0: expected a number of charge cycles >= 1"),
+    (["--stop-after-cycles", "2", "--no-dock"], "--stop-after-cycles 2: expected a dock to charge at, found --no-dock"),
     (["--fault", "odom:freeze:home+5-60"], "--fault 'odom:freeze:home+5-60': a home+ time counts from "
                                            "--send-home-far's event; expected --send-home-far METRES with it"),
 ])

@@ -157,6 +157,27 @@ def test_the_homing_summary_times_the_trip_and_measures_the_path():
         "far_m": 4.0, "battery_set": pytest.approx(0.18), "one_room_map": False, "sent_home": False}
 
 
+def test_a_charge_cycle_runs_from_low_battery_back_to_exploring_in_time_order():
+    from hil_sim.standin.send_home import charge_cycles
+
+    def tr(t: float, a: str, b: str) -> dict:
+        return {"t": t, "from": a, "to": b}
+
+    docked_start = [tr(0.0, "EXPLORING", "CHARGING"), tr(2.2, "CHARGING", "UNDOCKING"),
+                    tr(9.2, "UNDOCKING", "EXPLORING")]
+    cycle = [tr(28.6, "EXPLORING", "LOW_BATTERY"), tr(28.8, "LOW_BATTERY", "SEEKING_DOCK"),
+             tr(44.2, "SEEKING_DOCK", "DOCKING"), tr(55.0, "DOCKING", "CHARGING"),
+             tr(62.4, "CHARGING", "UNDOCKING"), tr(69.4, "UNDOCKING", "EXPLORING")]
+    assert charge_cycles(docked_start) == 0             # undocking from a docked start is no cycle
+    assert charge_cycles(docked_start + cycle[:-1]) == 0  # not back to EXPLORING yet
+    assert charge_cycles(docked_start + cycle) == 1
+    second = [{**c, "t": c["t"] + 60.0} for c in cycle]
+    assert charge_cycles(list(reversed(docked_start + cycle + second))) == 2   # ordered by time, not arrival
+    # a failed docking's retry (DOCKING -> SEEKING_DOCK -> DOCKING) is still one cycle
+    retry = [*cycle[:4], tr(50.0, "DOCKING", "SEEKING_DOCK"), tr(51.0, "SEEKING_DOCK", "DOCKING"), *cycle[4:]]
+    assert charge_cycles(retry) == 1
+
+
 def test_the_send_home_event_drops_the_world_pack_and_the_model_runs_on():
     pytest.importorskip("pybullet")
     from hil_sim.standin.send_home import SendHomeConfig, SendHomeTrigger

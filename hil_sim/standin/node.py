@@ -33,7 +33,7 @@ from hil_sim.standin.clock import (
 )
 from hil_sim.standin.config import HilConfig, Stop
 from hil_sim.standin.hil_node import HilNode
-from hil_sim.standin.send_home import SendHomeTrigger, homing_summary
+from hil_sim.standin.send_home import SendHomeTrigger, charge_cycles, homing_summary
 from hil_sim.standin.sensors import SensorPublisher
 from hil_sim.standin.summary import (
     RunStats,
@@ -106,10 +106,14 @@ class Run:
                 self.sensors.anchor(self.elapsed)   # `home+` faults count from now
 
     def _continues(self) -> bool:
-        """Until --duration, or SIGINT/SIGTERM; with --stop-after-homing, until the trip home ends,
+        """Until --duration, or SIGINT/SIGTERM, or with --stop-after-cycles N the Nth charge cycle;
+        with --stop-after-homing, until the trip home ends,
         which may run past --duration (up to TRIP_HOME_MAX_S after the event): a robot sent home
         late in the run is followed home, not cut off."""
         if self.stop.requested:
+            return False
+        cycles = self.config.stop_after_cycles
+        if cycles is not None and charge_cycles(self.stats.transitions) >= cycles:
             return False
         home = self.send_home
         if home is not None and home.config.stop_after and home.event is not None:
@@ -240,7 +244,8 @@ class Run:
             "trail_home_crumbs": 0 if self.node.trail is None else len(self.node.trail),
             "docking": {**self.stats.docking.summary(), "dock_present": cfg.dock.present,
                         "dock_pose": [round(v, 3) for v in (self.grid.dock.x, self.grid.dock.y, self.grid.dock.yaw)],
-                        "dock_placed": "map" if cfg.dock_pose is None else "--dock-pose"},
+                        "dock_placed": "map" if cfg.dock_pose is None else "--dock-pose",
+                        "charge_cycles": charge_cycles(self.stats.transitions)},
             "odometry": self.sensors.odometry.summary(),
         }
         if self.send_home is not None:

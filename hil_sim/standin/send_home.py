@@ -9,6 +9,9 @@ far docking trials (`mmqn dock-trials --start far`) measure that.
 Rooms and paths are hil_sim/world/paths.py's, for the robot's radius and PATH_MARGIN_M. A map
 whose free space is one room (a dead_ends maze, an open corridor map) has no room to leave:
 there the distance alone decides, and the summary says so (`one_room_map`).
+
+Also here, the other end of a run that is not --duration: `charge_cycles`, which
+`--stop-after-cycles N` ends a run on.
 """
 
 from __future__ import annotations
@@ -109,6 +112,18 @@ def _first(transitions: Sequence[dict[str, Any]], mode: str, after: float) -> di
 def homing_over(event: SentHome | None, transitions: Sequence[dict[str, Any]]) -> bool:
     """The trip home has ended: CHARGING or HUMAN_ASSIST since the event."""
     return event is not None and any(_first(transitions, m, event.t) for m in ("CHARGING", "HUMAN_ASSIST"))
+
+
+def charge_cycles(transitions: Sequence[dict[str, Any]]) -> int:
+    """The charge cycles the controller made: each LOW_BATTERY followed, through a charge, by
+    UNDOCKING -> EXPLORING (a docked start's first undocking is not one)."""
+    cycles, low = 0, False
+    for tr in sorted(transitions, key=lambda tr: tr["t"]):
+        if tr["to"] == "LOW_BATTERY":
+            low = True
+        elif low and tr["from"] == "UNDOCKING" and tr["to"] == "EXPLORING":
+            cycles, low = cycles + 1, False
+    return cycles
 
 
 def homing_summary(trigger: SendHomeTrigger, times: Sequence[float], trajectory: Sequence[tuple[float, float, float]],

@@ -16,6 +16,7 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("pybullet")
 
+from hil_sim.standin.far_trials import far_hil_args
 from hil_sim.standin.launch import REPO_MODEL, Process, mmqn_command, ros_environment
 from tests.test_hil_docking import docking_run, finish
 
@@ -48,8 +49,11 @@ def test_sent_home_from_another_room_with_drifting_odometry_the_robot_docks(tmp_
 def test_odometry_freezing_mid_seek_falls_back_and_never_collides(tmp_path):
     """Five seconds after the robot is sent home the odometry freezes for good (fresh stamps,
     the same pose): the controller sees the robot commanded to move and odometry still, marks
-    the place memory unreliable, warns, and explores for the dock instead."""
-    with docking_run(tmp_path, *MAP, 700, (*FAR, "--fault", "odom:freeze:home+5-2000"),
+    the place memory unreliable, warns, and explores for the dock instead. The pack holds 100 s
+    of driving after the event, not the far trials' 300: a search that does not find the dock
+    ends in HUMAN_ASSIST sooner, and the run with it."""
+    freeze = tuple(far_hil_args(6.0, 0.96, 100.0))
+    with docking_run(tmp_path, *MAP, 700, (*freeze, "--fault", "odom:freeze:home+5-2000"),
                      learning=False) as (_, controller, hil):
         run = finish(tmp_path, controller, hil, timeout=240)
     s = run.summary

@@ -54,6 +54,7 @@ class PerceptionStateEnv(gym.Env):
 def train_sb3_dqn(config: TrainConfig, out: Path | None, progress: bool = False, callback=None):
     """SB3's DQN with our settings; saved to `out` unless None (the training bench only times it)."""
     from stable_baselines3 import DQN
+    from stable_baselines3.common.logger import Logger
 
     env = PerceptionStateEnv(config)
     model = DQN(
@@ -65,6 +66,8 @@ def train_sb3_dqn(config: TrainConfig, out: Path | None, progress: bool = False,
         max_grad_norm=config.grad_clip, policy_kwargs={"net_arch": list(config.hidden)}, seed=config.seed,
         device="cpu", verbose=0,
     )
+    # A logger with no output: SB3's default makes a /tmp/SB3-<date> folder per run, even silent.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     try:
         model.learn(total_timesteps=config.total_steps, progress_bar=progress, callback=callback)
     finally:

@@ -212,3 +212,41 @@ def test_clip_gradients_is_torchs_clip_bit_for_bit(scale):
     clip_gradients(list(b.parameters()), 10.0)
     for pa, pb in zip(a.parameters(), b.parameters(), strict=True):
         assert torch.equal(pa.grad, pb.grad)
+
+
+def test_a_loop_session_opens_nothing_when_its_worker_cannot_start_and_closes_all_on_an_error():
+    """training/run_log.py's loop_session: the worker starts first, and whatever ends the body,
+    the bar, the Ctrl-C handler, the worker and the log are closed (the handler restored)."""
+    import csv
+    import io
+
+    from training.run_log import loop_session
+
+    events: list[str] = []
+
+    class Worker:
+        def close(self) -> None:
+            events.append("worker closed")
+
+    class Log(io.StringIO):
+        def close(self) -> None:
+            events.append("log closed")
+
+    def open_log():
+        events.append("log opened")
+        log = Log()
+        return csv.DictWriter(log, fieldnames=["step"]), log
+
+    def failing_start():
+        raise RuntimeError("no env")
+
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(RuntimeError, match="no env"), loop_session(failing_start, open_log, 10, 0, False):
+        pass
+    assert events == [], "nothing may be opened before the worker is up"
+    with pytest.raises(ValueError, match="mid-loop"), loop_session(Worker, open_log, 10, 0, False) as (_, out):
+        assert signal.getsignal(signal.SIGINT) != before
+        out.writer.writerow({"step": 1})
+        raise ValueError("mid-loop")
+    assert events == ["log opened", "log closed", "worker closed"]
+    assert signal.getsignal(signal.SIGINT) == before

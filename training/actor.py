@@ -40,7 +40,7 @@ from controller.learning.replay import FrameReplay
 from training.acting import Acting, env_config, numpy_q
 from training.checkpoint import restore_rng, rng_state
 from training.config import TrainConfig
-from training.run_log import StopRequest, TrainResult, progress_postfix
+from training.run_log import TrainResult, loop_session, progress_postfix
 
 if TYPE_CHECKING:
     import csv
@@ -180,57 +180,56 @@ class Learner(Protocol):
 
 
 def run_pipelined(trainer: Learner, progress: bool) -> TrainResult:
-    from tqdm import tqdm
-
     cfg = trainer.config
-    writer, log = trainer.open_log()
     t0, start_step, interrupted = time.perf_counter(), trainer.step, False
-    stop = StopRequest.install()
-    bar = tqdm(total=cfg.total_steps, initial=trainer.step, disable=not progress, unit="step", smoothing=0.05)
-    actor = ActorProcess(cfg, trainer.step, trainer.actor_rng)
     loss, last_reward = math.nan, math.nan
-    try:
-        while trainer.step < cfg.total_steps and not stop.requested:
-            n = min(cfg.pipeline_chunk, cfg.total_steps - trainer.step)
-            actor.send(trainer.weights(), n)
-            pending = 0   # this chunk's updates, at the steps the sync loop makes them, in runs between target copies
-            for k in range(n):
-                s = trainer.step + k
-                if s >= cfg.learning_starts and s % cfg.train_every == 0:
-                    pending += 1
-                if (s + 1) % cfg.target_update_every == 0:
-                    if pending:
-                        loss, pending = trainer.updates(pending), 0
-                    trainer.sync_target()
-            if pending:
-                loss = trainer.updates(pending)
-            events, episodes, trainer.actor_rng = actor.receive()
-            _store(trainer, events)
-            before, trainer.step = trainer.step, trainer.step + n
-            for row in episodes:
-                writer.writerow({**row, "episode": trainer.episode, "loss": loss,
-                                 "steps_per_s": (row["step"] - start_step) / (time.perf_counter() - t0)})
-                trainer.episode += 1
-                last_reward = row["episode_reward"]
-            if episodes:
-                log.flush()
-            bar.update(n)
-            if _crossed(before, trainer.step, cfg.log_every):
-                bar.set_postfix(progress_postfix(last_reward, loss, trainer.acting.schedule.value(trainer.step)))
-            if cfg.eval_every and _crossed(before, trainer.step, cfg.eval_every):
-                trainer.evaluate()
-            if _crossed(before, trainer.step, cfg.checkpoint_every):
-                trainer.save()
-    except KeyboardInterrupt:   # a second Ctrl-C
-        interrupted = True
-    finally:
-        stop.restore()
-        bar.close()
-        actor.close()
-        log.close()
+    with loop_session(lambda: ActorProcess(cfg, trainer.step, trainer.actor_rng), trainer.open_log,
+                      cfg.total_steps, trainer.step, progress) as (actor, out):
+        try:
+            while trainer.step < cfg.total_steps and not out.stop.requested:
+                n = min(cfg.pipeline_chunk, cfg.total_steps - trainer.step)
+                actor.send(trainer.weights(), n)
+                loss = _chunk_updates(trainer, n, loss)
+                events, episodes, trainer.actor_rng = actor.receive()
+                _store(trainer, events)
+                before, trainer.step = trainer.step, trainer.step + n
+                for row in episodes:
+                    out.writer.writerow({**row, "episode": trainer.episode, "loss": loss,
+                                         "steps_per_s": (row["step"] - start_step) / (time.perf_counter() - t0)})
+                    trainer.episode += 1
+                    last_reward = row["episode_reward"]
+                if episodes:
+                    out.log.flush()
+                out.bar.update(n)
+                if _crossed(before, trainer.step, cfg.log_every):
+                    epsilon = trainer.acting.schedule.value(trainer.step)
+                    out.bar.set_postfix(progress_postfix(last_reward, loss, epsilon))
+                if cfg.eval_every and _crossed(before, trainer.step, cfg.eval_every):
+                    trainer.evaluate()
+                if _crossed(before, trainer.step, cfg.checkpoint_every):
+                    trainer.save()
+        except KeyboardInterrupt:   # a second Ctrl-C
+            interrupted = True
     trainer.save()
-    interrupted = interrupted or stop.requested
+    interrupted = interrupted or out.stop.requested
     return TrainResult(trainer.step, time.perf_counter() - t0, trainer.run_dir, interrupted, start_step)
+
+
+def _chunk_updates(trainer: Learner, n: int, loss: float) -> float:
+    """The updates of the `n` steps from trainer.step, where the sync loop makes them: one per
+    train_every steps from learning_starts on, in runs between target copies (a copy falls after
+    step s when (s + 1) is a multiple of target_update_every). The last loss, `loss` if none."""
+    cfg = trainer.config
+    pending = 0
+    for k in range(n):
+        s = trainer.step + k
+        if s >= cfg.learning_starts and s % cfg.train_every == 0:
+            pending += 1
+        if (s + 1) % cfg.target_update_every == 0:
+            if pending:
+                loss, pending = trainer.updates(pending), 0
+            trainer.sync_target()
+    return trainer.updates(pending) if pending else loss
 
 
 def _store(trainer: Learner, events: list[tuple[Any, ...]]) -> None:

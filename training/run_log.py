@@ -1,15 +1,18 @@
 """What both training loops share (training/train.py's sync loop, training/actor.py's pipelined
-one): the progress log and its resume, the progress bar's figures, Ctrl-C between two steps, and
-the result of a call."""
+one): the progress log and its resume, the progress bar's figures, Ctrl-C between two steps, what
+a loop holds open while it runs (`loop_session`), and the result of a call."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import os
 import signal
 import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Protocol, TextIO, TypeVar
 
 import numpy as np
 
@@ -87,3 +90,39 @@ class StopRequest:
         if self._previous is not None:
             signal.signal(signal.SIGINT, self._previous)
             self._previous = None
+
+
+class Closeable(Protocol):
+    def close(self) -> None: ...
+
+
+W = TypeVar("W", bound=Closeable)
+
+
+@dataclass
+class LoopOutputs:
+    """What a loop writes to as it runs: the progress log, the bar, and the Ctrl-C flag it polls."""
+    writer: csv.DictWriter
+    log: TextIO
+    stop: StopRequest
+    bar: Any                 # tqdm
+
+
+@contextlib.contextmanager
+def loop_session(start_worker: Callable[[], W], open_log: Callable[[], tuple[csv.DictWriter, TextIO]],
+                 total: int, initial: int, progress: bool) -> Iterator[tuple[W, LoopOutputs]]:
+    """A loop's env worker (started first: if it cannot start, nothing else is open), its
+    progress log, Ctrl-C between two steps and its progress bar; on the way out, whatever
+    happened, the bar closes, Ctrl-C is the terminal's again, the worker ends and the log closes."""
+    from tqdm import tqdm
+
+    with contextlib.ExitStack() as stack:
+        worker = start_worker()
+        stack.callback(worker.close)
+        writer, log = open_log()
+        stack.callback(log.close)
+        stop = StopRequest.install()
+        stack.callback(stop.restore)
+        bar = tqdm(total=total, initial=initial, disable=not progress, unit="step", smoothing=0.05)
+        stack.callback(bar.close)
+        yield worker, LoopOutputs(writer, log, stop, bar)

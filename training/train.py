@@ -18,7 +18,7 @@ import signal
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 import numpy as np
 import torch
@@ -40,7 +40,7 @@ from training.dqn import (
     optimizer_state_arrays,
 )
 from training.evaluate import evaluate_greedy
-from training.run_log import PROGRESS_FIELDS, StopRequest, TrainResult, progress_postfix, truncate_log
+from training.run_log import PROGRESS_FIELDS, LoopOutputs, TrainResult, loop_session, progress_postfix, truncate_log
 
 __all__ = ["TrainResult", "Trainer", "env_config", "progress_postfix", "train", "truncate_log"]
 
@@ -180,64 +180,60 @@ class Trainer:
         return self._run_sync(progress)
 
     def _run_sync(self, progress: bool) -> TrainResult:
-        from tqdm import tqdm
-
         cfg = self.config
-        writer, log = self.open_log()
-        envs = vector_env([_make_env(cfg)], same_step_autoreset=True)
         t0, start_step, interrupted = time.perf_counter(), self.step, False
-        stop = StopRequest.install()
-        bar = tqdm(total=cfg.total_steps, initial=self.step, disable=not progress, unit="step", smoothing=0.05)
-        try:
-            obs, info = envs.reset(seed=cfg.seed + self.step)
-            self._start_episode(_first(obs), _env0(info, "pose")["pose"])
-            ep_reward, ep_len, loss, last_reward = 0.0, 0, float("nan"), float("nan")
-            while self.step < cfg.total_steps and not stop.requested:
-                epsilon = self.acting.schedule.value(self.step)
-                action = self.act()
-                envs.step_async(np.array([action]))
-                if self.step >= cfg.learning_starts and self.step % cfg.train_every == 0:
-                    loss = self.update()
-                obs, reward, terminated, truncated, info = envs.step_wait()
-                self.step += 1
-                self.after_step()
-                done = bool(terminated[0] or truncated[0])
-                final_obs = _unbatch(info["final_obs"]) if done else _first(obs)
-                step_info = _unbatch(info["final_info"]) if done else _env0(info, "pose", "in_contact")
-                frame, r, place = self.acting.observe(final_obs, step_info["pose"], float(reward[0]),
-                                                      bool(np.asarray(step_info["in_contact"]).reshape(-1)[0]))
-                self.replay.add(action, r, frame, bool(terminated[0]), place)
-                ep_reward += r
-                ep_len += 1
-                if done:
-                    final = _unbatch(info["final_info"])
-                    writer.writerow({"step": self.step, "episode": self.episode, "episode_reward": ep_reward,
+        with loop_session(lambda: vector_env([_make_env(cfg)], same_step_autoreset=True), self.open_log,
+                          cfg.total_steps, self.step, progress) as (envs, out):
+            try:
+                self._sync_steps(envs, out, t0, start_step)
+            except KeyboardInterrupt:   # a second Ctrl-C, or one before the loop started
+                interrupted = True
+        self.save()
+        interrupted = interrupted or out.stop.requested
+        return TrainResult(self.step, time.perf_counter() - t0, self.run_dir, interrupted, start_step)
+
+    def _sync_steps(self, envs: Any, out: LoopOutputs, t0: float, start_step: int) -> None:
+        """The sync loop's steps: act, step the env while updating, store; until the run's end or Ctrl-C."""
+        cfg = self.config
+        obs, info = envs.reset(seed=cfg.seed + self.step)
+        self._start_episode(_first(obs), _env0(info, "pose")["pose"])
+        ep_reward, ep_len, loss, last_reward = 0.0, 0, float("nan"), float("nan")
+        while self.step < cfg.total_steps and not out.stop.requested:
+            epsilon = self.acting.schedule.value(self.step)
+            action = self.act()
+            envs.step_async(np.array([action]))
+            if self.step >= cfg.learning_starts and self.step % cfg.train_every == 0:
+                loss = self.update()
+            obs, reward, terminated, truncated, info = envs.step_wait()
+            self.step += 1
+            self.after_step()
+            done = bool(terminated[0] or truncated[0])
+            final_obs = _unbatch(info["final_obs"]) if done else _first(obs)
+            step_info = _unbatch(info["final_info"]) if done else _env0(info, "pose", "in_contact")
+            frame, r, place = self.acting.observe(final_obs, step_info["pose"], float(reward[0]),
+                                                  bool(np.asarray(step_info["in_contact"]).reshape(-1)[0]))
+            self.replay.add(action, r, frame, bool(terminated[0]), place)
+            ep_reward += r
+            ep_len += 1
+            if done:
+                final = _unbatch(info["final_info"])
+                out.writer.writerow({"step": self.step, "episode": self.episode, "episode_reward": ep_reward,
                                      "episode_length": ep_len, "epsilon": epsilon, "loss": loss,
                                      "coverage": float(np.asarray(final["coverage"]).reshape(-1)[0]),
                                      "collisions": int(np.asarray(final["collisions"]).reshape(-1)[0]),
                                      "steps_per_s": (self.step - start_step) / (time.perf_counter() - t0)})
-                    log.flush()
-                    last_reward = ep_reward
-                    self.episode += 1
-                    ep_reward, ep_len = 0.0, 0
-                    self._start_episode(_first(obs), _env0(info, "pose")["pose"])
-                bar.update(1)
-                if self.step % cfg.log_every == 0:
-                    bar.set_postfix(progress_postfix(last_reward, loss, epsilon))
-                if cfg.eval_every and self.step % cfg.eval_every == 0:
-                    self.evaluate()
-                if self.step % cfg.checkpoint_every == 0:
-                    self.save()
-        except KeyboardInterrupt:   # a second Ctrl-C, or one before the loop started
-            interrupted = True
-        finally:
-            stop.restore()
-            bar.close()
-            envs.close()
-            log.close()
-        self.save()
-        interrupted = interrupted or stop.requested
-        return TrainResult(self.step, time.perf_counter() - t0, self.run_dir, interrupted, start_step)
+                out.log.flush()
+                last_reward = ep_reward
+                self.episode += 1
+                ep_reward, ep_len = 0.0, 0
+                self._start_episode(_first(obs), _env0(info, "pose")["pose"])
+            out.bar.update(1)
+            if self.step % cfg.log_every == 0:
+                out.bar.set_postfix(progress_postfix(last_reward, loss, epsilon))
+            if cfg.eval_every and self.step % cfg.eval_every == 0:
+                self.evaluate()
+            if self.step % cfg.checkpoint_every == 0:
+                self.save()
 
     def _start_episode(self, obs: dict[str, np.ndarray], pose: np.ndarray) -> None:
         """A new episode's first observation into the pipeline and the replay."""

@@ -249,6 +249,7 @@ def test_controller_sigkill_and_restart_drives_again(tmp_path):
     assert travelled > 0.2, "the robot did not move after the restart"
 
 
+@pytest.mark.xdist_group("wall_clock")   # real time: never beside the test that loads every core
 def test_sensors_at_twice_their_rate_the_loop_holds_its_rate(tmp_path):
     """Real time, every sensor at twice its driver's rate (depth 60 Hz, IR 40 Hz, ...): the node
     answers the control ticks its clock reaches (5 Hz) with one cmd_vel each, never two.
@@ -267,17 +268,19 @@ def test_sensors_at_twice_their_rate_the_loop_holds_its_rate(tmp_path):
         side.spin_until(lambda: not s.hil.alive(), timeout=120)
         summary, trace = s.finish(timeout=30)
     steady = trace[trace[:, 0] - START > 3.0]           # after discovery
-    # The tick each command answers: the controller's timer fires on /clock crossing a multiple
-    # of the period; a command the busy stand-in takes late still belongs to its tick.
-    ticks = np.floor(steady[:, 0] / PERIOD + 1e-6).astype(int)
-    assert len(np.unique(ticks)) == len(ticks), "two commands for one tick"
     clock = np.array(seen)
     reached = np.unique(np.floor(clock[clock - START > 3.0] / PERIOD + 1e-6).astype(int))
     assert len(reached) >= 0.5 * (duration - 3.0) / PERIOD, f"/clock reached {len(reached)} periods"
+    # One command a tick: the controller's timer fires once for each period /clock crosses. The
+    # trace stamps a command with the sim time the stand-in takes it at, so a stand-in held off
+    # its core takes the commands of a few ticks at once, under one period's stamp (seen with a
+    # test beside it): so the bar is the count, give or take a command from before the window.
+    assert len(steady) <= len(reached) + 2, f"{len(steady)} commands for {len(reached)} periods: more than one a tick"
     assert len(steady) >= 0.9 * len(reached), f"{len(steady)} commands for {len(reached)} periods /clock reached"
     assert not math.isnan(summary["control_period_wall_s"]["p50"])
 
 
+@pytest.mark.xdist_group("wall_clock")   # it loads every core: never beside the real-time test
 def test_a_hand_started_pair_on_busy_cores_never_stops_on_stale_depth(tmp_path):
     """docs/hil.md's two commands as a user types them, in one private domain with no Fast DDS
     variable set (so each applies the shipped profile itself), 640 x 480 depth (`mmqn hil`'s

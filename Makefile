@@ -36,16 +36,23 @@ lint: $(VENV)/.stamp-$(FULL_EXTRAS)
 	$(VENV)/bin/mypy
 	$(VENV)/bin/lint-imports
 
+# Two pytest-xdist workers: every test is written to pass with one core busy beside it (CI
+# machines are shared), and on this 2-core machine the suite takes half the time. The tests that
+# load every core themselves or run on the wall clock share one xdist group, so they never run
+# beside each other. TEST_WORKERS=0 runs it in one process.
+TEST_WORKERS ?= 2
+XDIST = $(if $(filter 0,$(TEST_WORKERS)),-p no:xdist,-n $(TEST_WORKERS) --dist loadgroup)
+
 # pytest exits 5 when it collected no test: that is a broken suite, not a pass.
 test: lint
-	@$(PY) -m pytest; rc=$$?; \
+	@$(PY) -m pytest $(XDIST); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests; failing on purpose"; exit 1; fi; \
 	exit $$rc
 	@$(MAKE) --no-print-directory test-jetson
 
 # Everything but the ros, hil and slow markers: about a minute.
 test-fast: $(VENV)/.stamp-$(FULL_EXTRAS)
-	@$(PY) -m pytest -m "not ros and not hil and not slow"; rc=$$?; \
+	@$(PY) -m pytest $(XDIST) -m "not ros and not hil and not slow"; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test-fast: pytest collected no tests; failing on purpose"; exit 1; fi; \
 	exit $$rc
 
@@ -57,7 +64,8 @@ PYTHON310 ?= $(or $(shell for p in python3.10 $${PYENV_ROOT:-$$HOME/.pyenv}/vers
 JVENV := .venv-jetson
 JPY   := $(JVENV)/bin/python
 JETSON_PINS := numpy==1.26.4 onnx==1.23.2 onnxruntime==1.23.2 'threadpoolctl>=3.1' \
-               'filterpy>=1.4.5' 'pytest>=8' 'pytest-timeout>=2.3' 'hypothesis>=6.100' 'pyyaml>=6.0.3'
+               'filterpy>=1.4.5' 'pytest>=8' 'pytest-timeout>=2.3' 'pytest-xdist>=3.5' 'hypothesis>=6.100' \
+               'pyyaml>=6.0.3'
 
 $(JPY):
 	@$(PYTHON310) -c 'import sys; assert sys.version_info[:2] == (3, 10)' 2>/dev/null \
@@ -72,7 +80,7 @@ $(JVENV)/.stamp: pyproject.toml Makefile | $(JPY)   # the pins live here: a chan
 	@$(JPY) -c 'import controller, numpy, onnxruntime; assert numpy.__version__.startswith("1.26.")' && touch $@
 
 test-jetson: $(JVENV)/.stamp
-	@$(JPY) -m pytest --jetson -p no:cacheprovider; rc=$$?; \
+	@$(JPY) -m pytest $(XDIST) --jetson -p no:cacheprovider; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "make test-jetson: pytest collected no tests; failing on purpose"; exit 1; fi; \
 	exit $$rc
 

@@ -7,9 +7,13 @@ moment. Homing plans (chooses its target on the depth points) once in each plan_
 mean is reported beside its p50.
 
 The place input (issue 16; the same budget): a model of the same layers declaring a 9 x 9 visits
-crop, with zero weights on it (the same actions), driven along the exploring path, against the
-frames-only model on that path: the visit memory's visit and crop and the 81 more inputs of the
-first layer."""
+crop, with zero weights on it (the same actions), driven along the exploring path, against a
+frames-only model of the same weights on that path, in a session of its own: the visit memory's
+visit and crop and the 81 more inputs of the first layer. Its own session, because the other
+rows' controllers share one: a model stepped right after another controller stepped the same
+session finds its weights in the cache, one with a session of its own (1 MB of weights) finds
+them evicted by the steps between, and against the shared session that cold cache was most of
+the figure."""
 
 from __future__ import annotations
 
@@ -62,20 +66,22 @@ def _homing_controller(config: ControllerConfig, policy: QPolicy) -> Controller:
     return c
 
 
-def _place_controller(config: ControllerConfig, layers: tuple[int, ...]) -> Controller:
-    """The bench's random model (write_random_model's seed 0) with a 9 x 9 place input whose
-    first-layer weights are 0: the same Q-values, so the same actions and the same work in every
-    other part of the step as the frames-only controller beside it; what differs is the place
-    feed and the 81 more inputs the first layer multiplies."""
-    placed = dataclasses.replace(config, place_input=PlaceInput())
+def _own_model_controller(config: ControllerConfig, layers: tuple[int, ...], place: bool) -> Controller:
+    """The bench's random model (write_random_model's seed 0) in a session of its own; with
+    `place`, a 9 x 9 place input whose first-layer weights are 0: the same Q-values, so the same
+    actions and the same work in every other part of the step as the frames-only one; what
+    differs is the place feed and the 81 more inputs the first layer multiplies."""
+    placed = dataclasses.replace(config, place_input=PlaceInput()) if place else config
     contract = placed.expected_contract()
     weights = random_weights(config.expected_contract().width, layers, seed=0)
-    (w1, b1), *rest = weights
-    weights = [(np.concatenate([w1, np.zeros((w1.shape[0], PlaceInput().width), np.float32)], axis=1), b1), *rest]
+    if place:
+        (w1, b1), *rest = weights
+        weights = [(np.concatenate([w1, np.zeros((w1.shape[0], PlaceInput().width), np.float32)], axis=1), b1),
+                   *rest]
     metadata = build_metadata(weights, contract, training_config=json.dumps({"bench": True}),
                               action_velocities=placed.action_velocities(), rng=np.random.default_rng(0))
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "place.onnx"
+        path = Path(tmp) / "model.onnx"
         save_model(build_q_network(weights, metadata), path)
         policy = QPolicy.load(path, contract)
     return Controller(placed, policy, np.random.default_rng(0), 0.0)
@@ -93,7 +99,8 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
     runs = {"without": Controller(config, policy, np.random.default_rng(0), 0.0),
             "exploring": Controller(config, policy, np.random.default_rng(0), 0.0),
             "homing": _homing_controller(seeking_config, policy),
-            "place input": _place_controller(config, layers)}
+            "place input": _own_model_controller(config, layers, place=True),
+            "frames only": _own_model_controller(config, layers, place=False)}
     samples: dict[str, list[float]] = {k: [] for k in runs}
     names = list(runs)
     for k in range(n + 20):
@@ -104,7 +111,7 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
             c = runs[name]
             if name == "without":
                 pose = None
-            elif name in ("exploring", "place input"):   # driving on: a crumb every fourth step, loops cut
+            elif name in ("exploring", "place input", "frames only"):   # driving on: a crumb every 4th step
                 pose = _circling(k)
             else:                          # part-way home on the trail, looking along it, moving 2 cm a step
                 pose = Pose(0.2 * (TRAIL_CRUMBS - 50) - 0.02 * (k % 2), 0.0, math.pi)   # (still odometry: frozen)
@@ -129,9 +136,9 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
     # Homing chooses its target once in each plan_every_s: the p50 is a step that steers at the
     # chosen point; the mean carries the planning steps too (no budget: reported).
     mean_base = float(np.mean(samples["without"])) * us
-    exploring = float(np.median(samples["exploring"])) * us
-    out.append(result("place input 9x9, per step p50", added("place input", "exploring"),
-                      "us", "controller.step 80x60 p50 with odometry, frames only", exploring, "<= 50"))
+    frames = float(np.median(samples["frames only"])) * us
+    out.append(result("place input 9x9, per step p50", added("place input", "frames only"),
+                      "us", "controller.step 80x60 p50 with odometry, frames only, own session", frames, "<= 50"))
     out.append(result("place memory, homing, per step mean", float(np.mean(samples["homing"])) * us - mean_base,
                       "us", "controller.step 80x60 mean without odometry", mean_base, None))
     return out

@@ -13,7 +13,10 @@ visit and crop and the 81 more inputs of the first layer. Its own session, becau
 rows' controllers share one: a model stepped right after another controller stepped the same
 session finds its weights in the cache, one with a session of its own (1 MB of weights) finds
 them evicted by the steps between, and against the shared session that cold cache was most of
-the figure."""
+the figure. The budgeted figure steps each of the two on its own, in blocks of BLOCK steps that
+take turns (as controller.step's own row steps one controller, and as the robot does), the
+difference of the blocks' medians; the same two stepped in the rotating loop, every step after
+four other controllers' (a cold cache), are reported beside it."""
 
 from __future__ import annotations
 
@@ -40,6 +43,7 @@ from controller.policy.place_input import PlaceInput
 
 TRAIL_CRUMBS = 400
 CIRCLE_M = 5.0
+BLOCK = 25   # steps of one controller in a row, in the place input's blocks
 
 
 def _readings(frame: np.ndarray, t: float, pose: Pose | None) -> Readings:
@@ -87,6 +91,30 @@ def _own_model_controller(config: ControllerConfig, layers: tuple[int, ...], pla
     return Controller(placed, policy, np.random.default_rng(0), 0.0)
 
 
+def _blocked(controllers: dict[str, Controller], frames: list[np.ndarray], period: float,
+             blocks: int) -> dict[str, list[float]]:
+    """Each controller stepped BLOCK times in a row along the exploring path, as the robot steps
+    its one controller, the two taking turns block by block (which goes first alternates): each
+    block's median step, the first pair of blocks left out (warm-up)."""
+    names = list(controllers)
+    medians: dict[str, list[float]] = {name: [] for name in names}
+    steps = dict.fromkeys(names, 0)
+    for b in range(blocks + 1):
+        for name in names if b % 2 == 0 else names[::-1]:
+            c, times = controllers[name], []
+            for _ in range(BLOCK):
+                k = steps[name]
+                steps[name] += 1
+                t = (k + 1) * period
+                readings = _readings(frames[k % 8], t, _circling(k))
+                start = time.perf_counter()
+                c.step(readings, t)
+                times.append(time.perf_counter() - start)
+            if b > 0:
+                medians[name].append(float(np.median(times)))
+    return medians
+
+
 def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Generator,
         layers: tuple[int, ...] = PAPER_LAYERS) -> list[Result]:
     """`layers`: the hidden layers of `policy`, which the place input's model copies."""
@@ -101,6 +129,9 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
             "homing": _homing_controller(seeking_config, policy),
             "place input": _own_model_controller(config, layers, place=True),
             "frames only": _own_model_controller(config, layers, place=False)}
+    blocked = _blocked({"place input": _own_model_controller(config, layers, place=True),
+                        "frames only": _own_model_controller(config, layers, place=False)},
+                       frames, period, max(4, n // BLOCK))
     samples: dict[str, list[float]] = {k: [] for k in runs}
     names = list(runs)
     for k in range(n + 20):
@@ -136,9 +167,13 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
     # Homing chooses its target once in each plan_every_s: the p50 is a step that steers at the
     # chosen point; the mean carries the planning steps too (no budget: reported).
     mean_base = float(np.mean(samples["without"])) * us
+    alone = float(np.median(blocked["frames only"])) * us
+    out.append(result("place input 9x9, per step p50", float(np.median(np.subtract(
+        blocked["place input"], blocked["frames only"]))) * us, "us",
+        f"controller.step 80x60 p50 with odometry, frames only, blocks of {BLOCK}", alone, "<= 50"))
     frames = float(np.median(samples["frames only"])) * us
-    out.append(result("place input 9x9, per step p50", added("place input", "frames only"),
-                      "us", "controller.step 80x60 p50 with odometry, frames only, own session", frames, "<= 50"))
+    out.append(result("place input 9x9, cold cache, per step p50", added("place input", "frames only"), "us",
+                      "controller.step 80x60 p50 with odometry, frames only, interleaved", frames, None))
     out.append(result("place memory, homing, per step mean", float(np.mean(samples["homing"])) * us - mean_base,
                       "us", "controller.step 80x60 mean without odometry", mean_base, None))
     return out

@@ -129,9 +129,11 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
             "homing": _homing_controller(seeking_config, policy),
             "place input": _own_model_controller(config, layers, place=True),
             "frames only": _own_model_controller(config, layers, place=False)}
-    blocked = _blocked({"place input": _own_model_controller(config, layers, place=True),
-                        "frames only": _own_model_controller(config, layers, place=False)},
-                       frames, period, max(4, n // BLOCK))
+    alone = {"place input": _own_model_controller(config, layers, place=True),
+             "frames only": _own_model_controller(config, layers, place=False)}
+    blocked = _blocked(alone, frames, period, max(4, n // BLOCK))
+    fed = alone["place input"].place_feed
+    assert fed is not None and fed.state == "fed", "the place input's blocks must feed the crop"
     samples: dict[str, list[float]] = {k: [] for k in runs}
     names = list(runs)
     for k in range(n + 20):
@@ -167,10 +169,10 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
     # Homing chooses its target once in each plan_every_s: the p50 is a step that steers at the
     # chosen point; the mean carries the planning steps too (no budget: reported).
     mean_base = float(np.mean(samples["without"])) * us
-    alone = float(np.median(blocked["frames only"])) * us
+    frames_alone = float(np.median(blocked["frames only"])) * us
     out.append(result("place input 9x9, per step p50", float(np.median(np.subtract(
         blocked["place input"], blocked["frames only"]))) * us, "us",
-        f"controller.step 80x60 p50 with odometry, frames only, blocks of {BLOCK}", alone, "<= 50"))
+        f"controller.step 80x60 p50 with odometry, frames only, blocks of {BLOCK}", frames_alone, "<= 50"))
     frames = float(np.median(samples["frames only"])) * us
     out.append(result("place input 9x9, cold cache, per step p50", added("place input", "frames only"), "us",
                       "controller.step 80x60 p50 with odometry, frames only, interleaved", frames, None))

@@ -70,11 +70,12 @@ def _homing_controller(config: ControllerConfig, policy: QPolicy) -> Controller:
     return c
 
 
-def _own_model_controller(config: ControllerConfig, layers: tuple[int, ...], place: bool) -> Controller:
-    """The bench's random model (write_random_model's seed 0) in a session of its own; with
-    `place`, a 9 x 9 place input whose first-layer weights are 0: the same Q-values, so the same
-    actions and the same work in every other part of the step as the frames-only one; what
-    differs is the place feed and the 81 more inputs the first layer multiplies."""
+def _own_model(config: ControllerConfig, layers: tuple[int, ...], place: bool) -> tuple[ControllerConfig, QPolicy]:
+    """The bench's random model (write_random_model's seed 0) in a session of its own, and the
+    config that feeds it; with `place`, a 9 x 9 place input whose first-layer weights are 0: the
+    same Q-values, so the same actions and the same work in every other part of the step as the
+    frames-only one; what differs is the place feed and the 81 more inputs the first layer
+    multiplies."""
     placed = dataclasses.replace(config, place_input=PlaceInput()) if place else config
     contract = placed.expected_contract()
     weights = random_weights(config.expected_contract().width, layers, seed=0)
@@ -87,8 +88,7 @@ def _own_model_controller(config: ControllerConfig, layers: tuple[int, ...], pla
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "model.onnx"
         save_model(build_q_network(weights, metadata), path)
-        policy = QPolicy.load(path, contract)
-    return Controller(placed, policy, np.random.default_rng(0), 0.0)
+        return placed, QPolicy.load(path, contract)
 
 
 def _blocked(controllers: dict[str, Controller], frames: list[np.ndarray], period: float,
@@ -124,13 +124,14 @@ def run(policy: QPolicy, config: ControllerConfig, n: int, rng: np.random.Genera
     period = config.control_period_s
     # Homing must not give up during the measurement (it would fall back to exploring).
     seeking_config = dataclasses.replace(config, navigation=NavigationConfig(progress_timeout_s=1e9))
+    models = {"place input": _own_model(config, layers, place=True),
+              "frames only": _own_model(config, layers, place=False)}
     runs = {"without": Controller(config, policy, np.random.default_rng(0), 0.0),
             "exploring": Controller(config, policy, np.random.default_rng(0), 0.0),
             "homing": _homing_controller(seeking_config, policy),
-            "place input": _own_model_controller(config, layers, place=True),
-            "frames only": _own_model_controller(config, layers, place=False)}
-    alone = {"place input": _own_model_controller(config, layers, place=True),
-             "frames only": _own_model_controller(config, layers, place=False)}
+            **{name: Controller(*own, np.random.default_rng(0), 0.0) for name, own in models.items()}}
+    # The same two sessions, in controllers of their own (their own visits and clock), stepped in blocks first.
+    alone = {name: Controller(*own, np.random.default_rng(0), 0.0) for name, own in models.items()}
     blocked = _blocked(alone, frames, period, max(4, n // BLOCK))
     fed = alone["place input"].place_feed
     assert fed is not None and fed.state == "fed", "the place input's blocks must feed the crop"

@@ -47,7 +47,7 @@ class HilConfig:
     odom_drift: OdomDriftConfig = field(default_factory=OdomDriftConfig)
     start_docked: bool = False    # --start docked: start_pose is the dock's docked pose
     send_home: SendHomeConfig | None = None   # --send-home-far (send_home.py); None = no event
-    stop_after_cycles: int | None = None      # --stop-after-cycles: end after N charge cycles (node.charge_cycles)
+    stop_after_cycles: int | None = None      # --stop-after-cycles: end after N charge cycles (send_home.charge_cycles)
 
 
 class Stop:

@@ -1,8 +1,9 @@
 """`mmqn sweep --backend ray` (training/sweep_ray.py) on a local Ray of two CPUs: the same runs
 as the local backend for the same seeds, and a sweep whose worker is killed mid-trial still
 finishing every trial, the killed one resumed from its checkpoint, a failing one reported
-without losing the others. A bad --address is one line. About a minute here (two local Rays
-started and stopped, four 300-step runs and a retry)."""
+without losing the others, and never more trials at once than their CPUs. A bad --address is
+one line. About a minute and a quarter here (three local Rays started and stopped, four
+300-step runs and a retry)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import socket
 import subprocess
 import sys
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +112,52 @@ def test_a_killed_worker_is_retried_and_resumes_from_its_checkpoint(tmp_path):
     steps = [int(r["step"]) for r in progress_rows(out / "m0_s1")]
     assert steps == sorted(set(steps)) and steps[-1] <= TINY.total_steps   # no episode logged twice
     assert said[-1] == "trials: 1 done, 0 running, 1 failed, 0 pending", log
+
+
+def timed_train(config: TrainConfig, run: Path, resume: bool = False, progress: bool = True):
+    """A trial that holds its CPUs for a second and logs when (the test below): no training."""
+    import time
+    from types import SimpleNamespace
+
+    start = time.monotonic()
+    time.sleep(1.0)
+    with open(run.parent / "intervals.txt", "a") as fh:
+        fh.write(f"{start} {time.monotonic()}\n")
+    return SimpleNamespace(steps=config.total_steps, started_at=0, seconds=1.0, interrupted=False)
+
+
+@ray.remote(num_cpus=0, max_concurrency=8)
+class SlowBoard:
+    """The sweep's board, slow to answer (a board actor still starting, a busy head node), to
+    many callers at once."""
+
+    def __init__(self) -> None:
+        self.attempts: dict[str, int] = {}
+
+    def start(self, name: str) -> int:
+        import time
+
+        time.sleep(1.5)
+        self.attempts[name] = self.attempts.get(name, 0) + 1
+        return self.attempts[name]
+
+    def snapshot(self) -> dict[str, int]:
+        return dict(self.attempts)
+
+
+def test_trials_never_run_more_at_once_than_their_cpus_allow(tmp_path, monkeypatch):
+    # A pipelined trial takes two CPUs (learner and env worker): on two, one at a time. A task
+    # blocked in ray.get lends its CPUs out: trials that waited on the board as they began ran
+    # in pairs on this two-core machine, in the first full-length sweep.
+    import training.sweep_ray as sweep_ray
+
+    monkeypatch.setattr(sweep_ray, "_Board", SlowBoard)
+    out = tmp_path / "sweep"
+    config = replace(TINY, loop="pipelined", learning_starts=100)
+    outcome = run_sweep_ray(config, [0], [0, 1, 2], out, num_cpus=2, train_fn=timed_train)
+    assert outcome.ok and len(outcome.done) == 3, outcome
+    spans = sorted(tuple(map(float, line.split())) for line in (out / "intervals.txt").read_text().splitlines())
+    assert len(spans) == 3 and all(a[1] <= b[0] for a, b in zip(spans[:-1], spans[1:], strict=True)), spans
 
 
 def mmqn(*args: str) -> subprocess.CompletedProcess:

@@ -140,16 +140,19 @@ class _Board:
 @ray.remote(num_cpus=1)
 def _trial_task(trial: Trial, marker: str, board, train_fn: Callable | None) -> dict:
     """One trial on a Ray worker: the sweep directory must be the driver's (shared storage),
-    then run_trial, which skips a finished run and resumes one with a checkpoint."""
-    try:
-        attempt = int(ray.get(board.start.remote(trial.name), timeout=60))
-    except RayError:   # the board only counts: a trial runs without it
-        attempt = 0
+    then run_trial, which skips a finished run and resumes one with a checkpoint. The board's
+    answer is read only once the trial has trained: a task blocked in ray.get lends its CPUs
+    back to the scheduler, which would start another trial on them beside this one."""
+    attempt_ref = board.start.remote(trial.name)
     seen = trial.run.parent / MARKER
     if not seen.is_file() or seen.read_text().strip() != marker:
         raise RuntimeError(f"{trial.run.parent} on node {socket.gethostname()} is not the driver's --out: "
                            "it must be on storage every node mounts at the same path")
     result = run_trial(trial, progress=False, train_fn=train_fn)
+    try:
+        attempt = int(ray.get(attempt_ref, timeout=60))
+    except RayError:   # the board only counts: a trial runs without it
+        attempt = 0
     if result is None:   # an earlier attempt finished it and was lost before it could say so
         return {"steps": trial.config.total_steps, "started_at": trial.config.total_steps, "seconds": 0.0,
                 "interrupted": False, "attempt": attempt}

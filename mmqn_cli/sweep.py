@@ -26,7 +26,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the reward for ground new to the place memory (needs --place-cells)")
     parser.add_argument("--loop", choices=("sync", "pipelined"), default="sync",
                         help="each run's training loop (docs/training.md, Throughput)")
-    parser.add_argument("--plot-only", action="store_true", help="only summarise and plot the runs already there")
+    parser.add_argument("--coverage-episodes", type=int, default=20,
+                        help="each finished run's final network on this many validation maps, behind the shield, "
+                             "plotted beside the reward (0: reward only)")
+    parser.add_argument("--coverage-steps", type=int, default=1500, help="steps per coverage episode")
+    parser.add_argument("--coverage-first-map-seed", type=int, default=10_040,
+                        help="the first held-out map of the coverage episodes (default: the validation maps "
+                             "10040-10059, neither the evaluation's nor the HIL tests')")
+    parser.add_argument("--plot-only", action="store_true",
+                        help="only summarise and plot the runs already there (and the coverage measured)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local",
                         help="local: the runs one after the other here; ray: each run a Ray task, on a local "
                              "Ray of this machine's CPUs or the cluster at --address (the cluster extra)")
@@ -49,6 +57,23 @@ def check_runs(base, memories: list[int], seeds: list[int], out: Path) -> None:
         if replace(saved, total_steps=wanted.total_steps) != wanted:
             raise UserInputError(f"--out {out}: {run} was trained with another config than this sweep's "
                                  f"(hash {saved.hash[:12]}, this sweep {wanted.hash[:12]}); pick another --out")
+
+
+def coverage_spec(args: argparse.Namespace):
+    """--coverage-*, checked: None with --coverage-episodes 0; the maps must be held-out ones,
+    one per episode (training maps are never evaluated)."""
+    from hil_sim.world.maps import HELDOUT_SEEDS
+    from training.sweep_coverage import CoverageSpec
+
+    episodes, steps, first = args.coverage_episodes, args.coverage_steps, args.coverage_first_map_seed
+    if episodes < 0 or steps < 1:
+        raise UserInputError(f"--coverage-episodes {episodes} --coverage-steps {steps}: expected episodes >= 0 "
+                             "(0: no coverage) and steps >= 1")
+    last = HELDOUT_SEEDS.stop - max(episodes, 1)
+    if not HELDOUT_SEEDS.start <= first <= last:
+        raise UserInputError(f"--coverage-first-map-seed {first}: expected a held-out seed in "
+                             f"[{HELDOUT_SEEDS.start}, {last}] ({episodes} episodes from it)")
+    return CoverageSpec(episodes, steps, first) if episodes else None
 
 
 def check_backend(args: argparse.Namespace) -> None:
@@ -79,6 +104,7 @@ def main(args: argparse.Namespace) -> int:
         train_config(memory_frames=m)            # and every memory size, before any work
     if len(set(args.seeds)) != len(args.seeds) or any(s < 0 for s in args.seeds):
         raise UserInputError(f"--seeds {args.seeds}: expected distinct seeds >= 0")
+    coverage = coverage_spec(args)
     out = check_output_dir(args.out, "--out")
     failed: dict[str, str] = {}   # a Ray sweep's trials that failed, with their errors
     if not args.plot_only:
@@ -87,10 +113,10 @@ def main(args: argparse.Namespace) -> int:
             from training.sweep_ray import run_sweep_ray
 
             failed = run_sweep_ray(base, args.memory, args.seeds, out, address=args.address,
-                                   progress=not args.no_progress).failed
+                                   progress=not args.no_progress, coverage=coverage).failed
         else:
-            run_sweep(base, args.memory, args.seeds, out, progress=not args.no_progress)
-    summary = summarise(out, args.memory, args.seeds, args.steps)
+            run_sweep(base, args.memory, args.seeds, out, progress=not args.no_progress, coverage=coverage)
+    summary = summarise(out, args.memory, args.seeds, args.steps, coverage=coverage)
     if not summary["memory"]:
         if failed:
             return failed_trials(failed, len(args.memory) * len(args.seeds))

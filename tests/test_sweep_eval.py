@@ -51,6 +51,8 @@ def run_cli(*args):
 @pytest.mark.parametrize("args,needle", [
     (("sweep", "--memory", "4", "--plot-only"), "memory_frames = 4"),
     (("sweep", "--seeds", "1", "1", "--plot-only"), "--seeds"),
+    (("sweep", "--coverage-first-map-seed", "5", "--plot-only"), "--coverage-first-map-seed 5: expected a held-out"),
+    (("sweep", "--coverage-episodes", "-1", "--plot-only"), "--coverage-episodes -1"),
     (("eval", "missing.onnx"), "missing.onnx"),
     (("eval", "--families", "castle"), "castle"),
     (("train", "--gamma", "-0.5"), "gamma"),

@@ -27,6 +27,7 @@ ray = pytest.importorskip("ray")
 from controller.errors import UserInputError  # noqa: E402
 from training.config import TrainConfig  # noqa: E402
 from training.sweep import run_sweep, summarise  # noqa: E402
+from training.sweep_coverage import COVERAGE_FILE, CoverageSpec  # noqa: E402
 from training.sweep_ray import parse_address, run_sweep_ray  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,25 +73,29 @@ def scripted_train(config: TrainConfig, run: Path, resume: bool = False, progres
 
 def test_the_ray_backend_trains_the_same_runs_as_the_local_one(tmp_path):
     local, remote = tmp_path / "local", tmp_path / "ray"
-    run_sweep(TINY, [0, 3], [0], local, progress=False)
+    spec = CoverageSpec(episodes=1, steps=20)
+    run_sweep(TINY, [0, 3], [0], local, progress=False, coverage=spec)
     said: list[str] = []
-    outcome = run_sweep_ray(TINY, [0, 3], [0], remote, num_cpus=2, say=said.append)
+    outcome = run_sweep_ray(TINY, [0, 3], [0], remote, num_cpus=2, say=said.append, coverage=spec)
     assert outcome.ok and sorted(outcome.done) == ["m0_s0", "m3_s0"], said
     assert not ray.is_initialized(), "the sweep's own local Ray is shut down"
     assert said[-1] == "trials: 2 done, 0 running, 0 failed, 0 pending", said
+    assert sum("; validation coverage " in line for line in said) == 2, said
     for name in ("m0_s0", "m3_s0"):
         rows = progress_rows(local / name)
         assert rows and progress_rows(remote / name) == rows, name
         a, b = arrays(local / name / "checkpoint" / "weights.npz"), arrays(remote / name / "checkpoint" / "weights.npz")
         assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a), name
         assert json.loads((remote / name / "checkpoint" / "state.json").read_text())["step"] == TINY.total_steps
+        assert (remote / name / COVERAGE_FILE).read_text() == (local / name / COVERAGE_FILE).read_text(), name
     with warnings.catch_warnings():   # bins no episode of these short runs ends in are NaN, and say so
         warnings.simplefilter("ignore", RuntimeWarning)
         figure = [json.dumps(summarise(o, [0, 3], [0], TINY.total_steps)) for o in (local, remote)]
     assert figure[0] == figure[1]   # (as JSON: NaN equals NaN there)
     # A second sweep finds every trial finished: nothing runs, Ray is not even started.
     again: list[str] = []
-    assert run_sweep_ray(TINY, [0, 3], [0], remote, num_cpus=2, say=again.append).done == ["m0_s0", "m3_s0"]
+    assert run_sweep_ray(TINY, [0, 3], [0], remote, num_cpus=2, say=again.append,
+                         coverage=spec).done == ["m0_s0", "m3_s0"]
     assert again == [] and not ray.is_initialized()
 
 

@@ -3,7 +3,9 @@
 `run_sweep` trains every (memory size, seed) pair here (resuming any run left unfinished;
 training/sweep_ray.py runs the same trials as Ray tasks) and
 `plot_figure6` draws the mean over seeds with a 95% confidence band: left every memory
-size, right memory 0 against 5, as the paper's two panels.
+size, middle memory 0 against 5, as the paper's two panels; right, where the runs were
+measured (training/sweep_coverage.py), each memory size's coverage on validation maps beside
+its final average reward.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 
 from controller.validation import write_atomic
 from training.config import TrainConfig
+from training.sweep_coverage import CoverageSpec, measure, measured, summarise_coverage
 
 if TYPE_CHECKING:   # training.train imports torch: only a trial's run needs it
     from training.train import TrainResult
@@ -57,6 +60,12 @@ def finished(run: Path, total_steps: int) -> bool:
     return state.is_file() and int(json.loads(state.read_text())["step"]) >= total_steps
 
 
+def trial_done(trial: Trial, coverage: CoverageSpec | None) -> bool:
+    """Trained to its total steps and, where the sweep measures coverage, measured."""
+    return finished(trial.run, trial.config.total_steps) and (coverage is None or
+                                                              measured(trial.run, coverage) is not None)
+
+
 def run_trial(trial: Trial, progress: bool = True, train_fn: Callable[..., TrainResult] | None = None
               ) -> TrainResult | None:
     """Train one trial into its run directory; None if it had already finished. Whether to
@@ -69,12 +78,25 @@ def run_trial(trial: Trial, progress: bool = True, train_fn: Callable[..., Train
     return train_fn(trial.config, trial.run, resume=has_checkpoint(trial.run), progress=progress)
 
 
-def run_sweep(base: TrainConfig, memories: list[int], seeds: list[int], out: Path, progress: bool = True) -> None:
+def finish_trial(trial: Trial, coverage: CoverageSpec | None, progress: bool = True,
+                 train_fn: Callable[..., TrainResult] | None = None) -> TrainResult | None:
+    """run_trial, then, once the run has all its steps, its coverage where the sweep measures it
+    and it is not measured yet (a sweep resumed with coverage measures the runs it finished
+    without)."""
+    result = run_trial(trial, progress, train_fn)
+    interrupted = result is not None and result.interrupted
+    if coverage is not None and not interrupted and not trial_done(trial, coverage):
+        measure(trial.run, coverage, commit_turns=trial.config.turn_commitment)
+    return result
+
+
+def run_sweep(base: TrainConfig, memories: list[int], seeds: list[int], out: Path, progress: bool = True,
+              coverage: CoverageSpec | None = None) -> None:
     """The local backend: every trial here, one after the other. A Ctrl-C stops the trial it
     lands in (which saves its checkpoint, training/train.py) and the sweep with it: the next
     sweep skips the finished trials and resumes that one."""
     for trial in sweep_trials(base, memories, seeds, out):
-        result = run_trial(trial, progress)
+        result = finish_trial(trial, coverage, progress)
         if result is not None and result.interrupted:
             raise KeyboardInterrupt
 
@@ -94,7 +116,8 @@ def binned(steps: np.ndarray, values: np.ndarray, edges: np.ndarray) -> np.ndarr
     return np.array([values[index == k].mean() if np.any(index == k) else np.nan for k in range(len(edges) - 1)])
 
 
-def summarise(out: Path, memories: list[int], seeds: list[int], total_steps: int, bins: int | None = None) -> dict:
+def summarise(out: Path, memories: list[int], seeds: list[int], total_steps: int, bins: int | None = None,
+              coverage: CoverageSpec | None = None) -> dict:
     # Episodes are 1,000 steps: bins of at least 2,000 steps hold two or more episodes each.
     bins = bins or max(4, min(20, total_steps // 2_000))
     edges = np.linspace(0, total_steps, bins + 1)
@@ -117,6 +140,9 @@ def summarise(out: Path, memories: list[int], seeds: list[int], total_steps: int
         summary["memory"][str(memory)] = {"runs": len(curves), "mean": mean.tolist(), "ci95": half.tolist(),
                                           "final_mean": float(np.nanmean(mean[last])),
                                           "final_ci95": float(np.nanmean(half[last]))}
+        if coverage is not None:   # None where no run of this size is measured yet
+            summary["memory"][str(memory)]["validation"] = summarise_coverage(
+                [run_dir(out, memory, s) for s in seeds], coverage)
     return summary
 
 
@@ -131,6 +157,16 @@ def final_table(summary: dict) -> list[str]:
     for memory, data in summary["memory"].items():
         spread = f"± {data['final_ci95']:.3f}" if data["runs"] > 1 else "(one seed: no spread)"
         lines.append(f"{memory:>6} {data['runs']:>4} {data['final_mean']:>12.3f} {spread}")
+    measured_sizes = [(m, d["validation"]) for m, d in summary["memory"].items() if d.get("validation")]
+    if measured_sizes:
+        spec = measured_sizes[0][1]["spec"]
+        lines.append(f"validation coverage (shield on; {spec['episodes']} episodes x {spec['steps']} steps, maps from "
+                     f"{spec['first_map_seed']}; 95% CI over seeds):")
+        for memory, v in measured_sizes:
+            cov, contacts = v["coverage"], v["collisions_per_1000"]
+            spread = f"± {cov['ci95']:.1%}" if v["runs"] > 1 else "(one seed)"
+            lines.append(f"{memory:>6} {v['runs']:>4} {cov['mean']:>12.1%} {spread}   "
+                         f"contacts/1000 {contacts['mean']:.2f}")
     return lines
 
 
@@ -141,8 +177,10 @@ def plot_figure6(summary: dict, path: Path) -> None:
     from matplotlib.figure import Figure
 
     steps = np.asarray(summary["steps"])
-    fig = Figure(figsize=(12, 4.5))
-    panels = (fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2))
+    measured_sizes = {m: d["validation"] for m, d in summary["memory"].items() if d.get("validation")}
+    columns = 3 if measured_sizes else 2
+    fig = Figure(figsize=(6 * columns, 4.5))
+    panels = tuple(fig.add_subplot(1, columns, k + 1) for k in range(columns))
     for ax, wanted, title in ((panels[0], None, "short-term memory size"), (panels[1], ("0", "5"), "memory 0 vs 5")):
         for memory, data in summary["memory"].items():
             if wanted and memory not in wanted:
@@ -155,5 +193,31 @@ def plot_figure6(summary: dict, path: Path) -> None:
         ax.set_title(title)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
+    if measured_sizes:
+        _coverage_panel(panels[2], summary, measured_sizes)
     fig.tight_layout()
     write_atomic(path, lambda f: fig.savefig(f, format="png", dpi=110))
+
+
+def _coverage_panel(ax, summary: dict, measured_sizes: dict) -> None:
+    """Per memory size: coverage on validation maps (bars, 95% CI) and, on the right axis, the
+    final average reward per step that Figure 6 plots (points, 95% CI)."""
+    names = list(measured_sizes)
+    x = np.arange(len(names))
+    cov = [measured_sizes[m]["coverage"] for m in names]
+    ax.bar(x, [100 * c["mean"] for c in cov], yerr=[100 * c["ci95"] for c in cov], capsize=4, alpha=0.6,
+           color="tab:green", label="coverage (validation maps)")
+    ax.set_xticks(x, [f"{m}\n({seeds_text(measured_sizes[m]['runs'])})" for m in names])
+    ax.set_xlabel("short-term memory size")
+    ax.set_ylabel("coverage at the episode's end (%)")
+    spec = next(iter(measured_sizes.values()))["spec"]
+    ax.set_title(f"validation coverage ({spec['episodes']} x {spec['steps']} steps) and final reward")
+    reward = ax.twinx()
+    reward.errorbar(x, [summary["memory"][m]["final_mean"] for m in names],
+                    yerr=[summary["memory"][m]["final_ci95"] for m in names], fmt="o", color="tab:blue",
+                    capsize=4, label="final average reward per step")
+    reward.set_ylabel("final average reward per step")
+    handles = ax.get_legend_handles_labels()
+    more = reward.get_legend_handles_labels()
+    ax.legend(handles[0] + more[0], handles[1] + more[1], fontsize=8, loc="lower right")
+    ax.grid(alpha=0.3, axis="y")

@@ -1,9 +1,10 @@
 """`mmqn sweep --backend ray`: the sweep's trials as Ray tasks, on this machine or a cluster.
 
-Each (memory size, seed) trial is one task of one CPU that calls training.sweep.run_trial, the
-local backend's own function: the same `train()` into the same run directory, the finished
-trials skipped, an unfinished one resumed from its checkpoint. So a seed gives the same run
-on either backend, and either backend resumes what the other left.
+Each (memory size, seed) trial is one task (of one CPU, two with the pipelined loop) that calls
+training.sweep.finish_trial, the local backend's own function: the same `train()` into the
+same run directory, the finished trials skipped, an unfinished one resumed from its
+checkpoint, then its coverage on validation maps where the sweep measures it. So a seed gives
+the same run on either backend, and either backend resumes what the other left.
 
 A worker that dies (killed, out of memory, its node lost) is a system failure: Ray runs the
 task again, up to `max_retries` times, and the retry resumes from the run's last checkpoint
@@ -36,7 +37,8 @@ from ray.exceptions import RayError, RayTaskError, TaskCancelledError, WorkerCra
 
 from controller.errors import UserInputError
 from training.config import LoopMode, TrainConfig
-from training.sweep import Trial, finished, run_trial, sweep_trials
+from training.sweep import Trial, finish_trial, sweep_trials, trial_done
+from training.sweep_coverage import CoverageSpec, measured
 
 MAX_RETRIES = 3          # a trial's worker may die this many times before the trial is failed
 CANCEL_GRACE_S = 120.0   # after Ctrl-C, how long the running trials get to save their checkpoints
@@ -138,9 +140,10 @@ class _Board:
 
 
 @ray.remote(num_cpus=1)
-def _trial_task(trial: Trial, marker: str, board, train_fn: Callable | None) -> dict:
+def _trial_task(trial: Trial, marker: str, board, train_fn: Callable | None, coverage: CoverageSpec | None) -> dict:
     """One trial on a Ray worker: the sweep directory must be the driver's (shared storage),
-    then run_trial, which skips a finished run and resumes one with a checkpoint. The board's
+    then finish_trial, which skips a finished run, resumes one with a checkpoint and measures its
+    coverage where the sweep does (training/sweep_coverage.py). The board's
     answer is read only once the trial has trained: a task blocked in ray.get lends its CPUs
     back to the scheduler, which would start another trial on them beside this one."""
     attempt_ref = board.start.remote(trial.name)
@@ -148,16 +151,18 @@ def _trial_task(trial: Trial, marker: str, board, train_fn: Callable | None) -> 
     if not seen.is_file() or seen.read_text().strip() != marker:
         raise RuntimeError(f"{trial.run.parent} on node {socket.gethostname()} is not the driver's --out: "
                            "it must be on storage every node mounts at the same path")
-    result = run_trial(trial, progress=False, train_fn=train_fn)
+    result = finish_trial(trial, coverage, progress=False, train_fn=train_fn)
     try:
         attempt = int(ray.get(attempt_ref, timeout=60))
     except RayError:   # the board only counts: a trial runs without it
         attempt = 0
-    if result is None:   # an earlier attempt finished it and was lost before it could say so
+    figures = measured(trial.run, coverage) if coverage is not None else None
+    said = {"attempt": attempt, "coverage": None if figures is None else figures["coverage"]}
+    if result is None:   # finished before: by an attempt lost before it could say so, or by a sweep without coverage
         return {"steps": trial.config.total_steps, "started_at": trial.config.total_steps, "seconds": 0.0,
-                "interrupted": False, "attempt": attempt}
+                "interrupted": False, **said}
     return {"steps": result.steps, "started_at": result.started_at, "seconds": result.seconds,
-            "interrupted": result.interrupted, "attempt": attempt}
+            "interrupted": result.interrupted, **said}
 
 
 def failure_line(error: BaseException, retries: int = MAX_RETRIES) -> str:
@@ -177,9 +182,12 @@ def failure_line(error: BaseException, retries: int = MAX_RETRIES) -> str:
 
 
 def _finished_line(name: str, result: dict) -> str:
-    resumed = f", resumed from step {result['started_at']}" if result["started_at"] else ""
     retried = f", attempt {result['attempt']}" if result["attempt"] > 1 else ""
-    return f"{name}: finished, {result['steps']} steps ({result['seconds']:.0f} s{resumed}{retried})"
+    coverage = "" if result.get("coverage") is None else f"; validation coverage {result['coverage']:.1%}"
+    if result["started_at"] >= result["steps"]:
+        return f"{name}: had trained its {result['steps']} steps before{retried}{coverage}"
+    resumed = f", resumed from step {result['started_at']}" if result["started_at"] else ""
+    return f"{name}: finished, {result['steps']} steps ({result['seconds']:.0f} s{resumed}{retried}){coverage}"
 
 
 def cpus_per_trial(config: TrainConfig) -> int:
@@ -191,14 +199,15 @@ def cpus_per_trial(config: TrainConfig) -> int:
 def run_sweep_ray(base: TrainConfig, memories: list[int], seeds: list[int], out: Path, *,
                   address: str | None = None, num_cpus: int | None = None, progress: bool = True,
                   max_retries: int = MAX_RETRIES, train_fn: Callable | None = None,
-                  say: Callable[[str], None] = print, poll_s: float = 2.0) -> SweepOutcome:
-    """Every unfinished trial as a Ray task; returns when all have ended. `train_fn` stands in
-    for training.train.train (a test's, pickled to the workers). Progress lines (`trials: 3
-    done, 2 running, 0 failed, 1 pending`) as the counts change; a trial's end, and a failure
-    with its error, in one line each, whatever `progress`."""
+                  say: Callable[[str], None] = print, poll_s: float = 2.0,
+                  coverage: CoverageSpec | None = None) -> SweepOutcome:
+    """Every unfinished trial (or, with `coverage`, unmeasured) as a Ray task; returns when all
+    have ended. `train_fn` stands in for training.train.train (a test's, pickled to the
+    workers). Progress lines (`trials: 3 done, 2 running, 0 failed, 1 pending`) as the counts
+    change; a trial's end, and a failure with its error, in one line each, whatever `progress`."""
     out = Path(out).absolute()   # a worker's working directory is not the driver's
     trials = sweep_trials(base, memories, seeds, out)
-    outcome = SweepOutcome(done=[t.name for t in trials if finished(t.run, t.config.total_steps)])
+    outcome = SweepOutcome(done=[t.name for t in trials if trial_done(t, coverage)])
     todo = [t for t in trials if t.name not in outcome.done]
     if not todo:
         return outcome
@@ -212,7 +221,7 @@ def run_sweep_ray(base: TrainConfig, memories: list[int], seeds: list[int], out:
         for t in todo:
             ref = _trial_task.options(name=f"mmqn-sweep-{t.name}", num_cpus=cpus_per_trial(t.config),
                                       max_retries=max_retries, retry_exceptions=False)
-            refs[ref.remote(t, marker, board, train_fn)] = t
+            refs[ref.remote(t, marker, board, train_fn, coverage)] = t
         _wait(refs, board, outcome, len(trials), progress, say, poll_s, max_retries)
     except KeyboardInterrupt:
         _cancel(refs, say)

@@ -3,7 +3,9 @@ free-space queries are in hil_sim/world/grid.py; drawing is hil_sim/world/map_re
 
 Seed split (fixed, so results from different runs compare): TRAIN_SEEDS = range(0, 10_000) are
 the only seeds training may draw; HELDOUT_SEEDS = range(10_000, 10_100) are kept for evaluation
-on maps never trained on; any other seed in [0, SEED_MAX] is "other" (ad-hoc runs).
+on maps never trained on; any other seed in [0, SEED_MAX] is "other" (ad-hoc runs). Within the
+held-out seeds, `mmqn eval` reports on the first ones (10000 on) and the HIL tests drive
+10000-10003; models are chosen on VALIDATION_SEEDS (the sweep's coverage), which neither uses.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from hil_sim.world.grid import (
 
 TRAIN_SEEDS: range = range(0, 10_000)
 HELDOUT_SEEDS: range = range(10_000, 10_100)
+VALIDATION_SEEDS: range = range(10_040, 10_060)
 SEED_MAX = 2**31 - 1
 
 _START_MARGIN = 0.1     # start clearance beyond the robot radius

@@ -1,9 +1,11 @@
 """The two training loops (issue 17): the pipelined one repeats itself for a seed, keeps the sync
-loop's update ratio and target period, resumes, stops on Ctrl-C, and says so when its actor dies;
+loop's update ratio and target period, resumes, stops on Ctrl-C, says so when its actor dies,
+and takes its actor with it when it is killed outright;
 and `--device` falls back to the CPU in one line."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
 import os
@@ -153,6 +155,47 @@ def test_ctrl_c_stops_a_pipelined_run_with_a_checkpoint(tmp_path):
     assert "resume with: mmqn train --out" in stdout
     state = json.loads((out / "checkpoint" / "state.json").read_text())
     assert state["step"] > 0 and "actor_rng" in state
+
+
+def children(pid: int) -> list[int]:
+    return [int(c) for task in Path(f"/proc/{pid}/task").iterdir()
+            for c in (task / "children").read_text().split()]
+
+
+def alive(pid: int) -> bool:
+    try:   # a zombie has exited: only its parent's wait is missing
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads /proc to find the actor")
+def test_a_learner_killed_outright_takes_its_actor_with_it(tmp_path):
+    # The OOM killer's SIGKILL leaves no time to close anything. A forked actor inherited the
+    # learner's end of their pipe, so it never saw an EOF and waited in recv for ever, holding
+    # its pybullet world and memory.
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "mmqn_cli.main", "train", "--steps", "100000", "--learning-starts", "100",
+           "--hidden", "16", "--eval-every", "0", "--loop", "pipelined", "--no-progress", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        while not (out / "progress.csv").exists() and time.time() < deadline:
+            time.sleep(0.5)
+        actors = children(proc.pid)
+        assert len(actors) == 1, actors
+        proc.kill()          # the learner alone
+        proc.wait(30)
+        deadline = time.time() + 30
+        while alive(actors[0]) and time.time() < deadline:
+            time.sleep(0.2)
+        assert not alive(actors[0]), "the actor outlived its learner"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
 
 
 def test_cuda_without_a_gpu_says_so_in_one_line_and_uses_the_cpu():

@@ -69,11 +69,17 @@ def weight_views(buffer: Any, sizes: tuple[int, ...]) -> list[tuple[np.ndarray, 
     return views
 
 
-def actor_main(conn: Connection, config_json: str, step: int, saved_rng: dict | None, buffer: Any) -> None:
+def actor_main(conn: Connection, config_json: str, step: int, saved_rng: dict | None, buffer: Any,
+               learner_end: Connection | None = None) -> None:
     """The worker: an env, the acting pipeline and a generator; runs chunks until told to close,
-    each with the weights the learner left in the shared `buffer` before sending it."""
+    each with the weights the learner left in the shared `buffer` before sending it, or until
+    the learner is gone: `learner_end`, the pipe's other end that a forked worker inherits, is
+    closed first, so the learner's death (SIGKILL, the OOM killer) is an EOF here, not a
+    worker blocked in recv for ever."""
     from hil_sim.world.env import ExplorationEnv
 
+    if learner_end is not None:
+        learner_end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # a terminal's Ctrl-C is the learner's to act on
     config = TrainConfig.from_json(config_json)
     weights = weight_views(buffer, layer_sizes(config))
@@ -85,7 +91,10 @@ def actor_main(conn: Connection, config_json: str, step: int, saved_rng: dict | 
         events: list[tuple] = [("start", *acting.start_episode(obs, info["pose"], rng))]
         episode_reward, episode_length = 0.0, 0
         while True:
-            message = conn.recv()
+            try:
+                message = conn.recv()
+            except EOFError:   # the learner died without a word
+                return
             if message[0] == "close":
                 return
             _, n = message
@@ -106,7 +115,10 @@ def actor_main(conn: Connection, config_json: str, step: int, saved_rng: dict | 
                     episode_reward, episode_length = 0.0, 0
                     obs, info = env.reset()
                     events.append(("start", *acting.start_episode(obs, info["pose"], rng)))
-            conn.send((events, episodes, rng_state(rng)))
+            try:
+                conn.send((events, episodes, rng_state(rng)))
+            except (BrokenPipeError, OSError):   # the learner died as this chunk ran
+                return
             events = []
     finally:
         env.close()
@@ -125,7 +137,8 @@ class ActorProcess:
         buffer = context.RawArray("f", sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:], strict=False)))
         self._weights = weight_views(buffer, sizes)
         self._conn, child = context.Pipe()
-        self._process = context.Process(target=actor_main, args=(child, config.to_json(), step, saved_rng, buffer),
+        self._process = context.Process(target=actor_main,
+                                        args=(child, config.to_json(), step, saved_rng, buffer, self._conn),
                                         name="mmqn-actor", daemon=True)
         self._process.start()
         child.close()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -109,6 +110,7 @@ def main(args: argparse.Namespace) -> int:
     failed: dict[str, str] = {}   # a Ray sweep's trials that failed, with their errors
     if not args.plot_only:
         check_runs(base, args.memory, args.seeds, out)
+        started = time.monotonic()
         if args.backend == "ray":
             from training.sweep_ray import run_sweep_ray
 
@@ -116,6 +118,8 @@ def main(args: argparse.Namespace) -> int:
                                    progress=not args.no_progress, coverage=coverage).failed
         else:
             run_sweep(base, args.memory, args.seeds, out, progress=not args.no_progress, coverage=coverage)
+        print(f"sweep ({args.backend} backend): {len(args.memory) * len(args.seeds)} trials, "
+              f"{time.monotonic() - started:.0f} s of wall time in this run (finished ones skipped)")
     summary = summarise(out, args.memory, args.seeds, args.steps, coverage=coverage)
     if not summary["memory"]:
         if failed:

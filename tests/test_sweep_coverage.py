@@ -79,3 +79,24 @@ def test_the_cli_default_first_map_is_the_validation_maps():
     add_arguments(parser)
     assert coverage_spec(parser.parse_args([])) == CoverageSpec(20, 1500, VALIDATION_SEEDS.start)
     assert coverage_spec(parser.parse_args(["--coverage-episodes", "0"])) is None
+
+
+@pytest.mark.slow
+def test_the_sweep_command_prints_and_plots_the_coverage_beside_the_reward(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "mmqn_cli.main", "sweep", "--memory", "0", "--seeds", "0", "--steps", "1200",
+           "--coverage-episodes", "1", "--coverage-steps", "20", "--no-progress", "--out", str(out)]
+    done = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "PYTHONPATH": str(root)})
+    assert done.returncode == 0, done.stderr
+    assert "validation coverage (shield on; 1 episodes x 20 steps, maps from 10040" in done.stdout
+    assert "sweep (local backend): 1 trials," in done.stdout
+    figure = json.loads((out / "figure6.json").read_text())
+    assert figure["memory"]["0"]["validation"]["runs"] == 1
+    assert (out / "figure6.png").read_bytes()[:4] == b"\x89PNG"

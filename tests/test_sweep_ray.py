@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 import warnings
 from dataclasses import replace
 from pathlib import Path
@@ -168,6 +169,34 @@ def test_trials_never_run_more_at_once_than_their_cpus_allow(tmp_path, monkeypat
 def mmqn(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "mmqn_cli.main", *args], cwd=ROOT, capture_output=True, text=True,
                           timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+
+
+@pytest.mark.slow
+def test_sigterm_on_the_driver_stops_the_sweep_with_its_runs_saved(tmp_path):
+    # `kill PID` of a sweep started in the background (where a script's `&` ignores SIGINT) or a
+    # scheduler's stop: as a Ctrl-C, the tasks cancelled and the running trial saved. Ray's own
+    # SIGTERM handler only died, leaving the run at its last periodic checkpoint.
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "mmqn_cli.main", "sweep", "--backend", "ray", "--memory", "0", "--seeds", "0",
+           "--steps", "100000", "--coverage-episodes", "0", "--no-progress", "--out", str(out)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True)
+    try:
+        deadline = time.time() + 180
+        while not (out / "m0_s0" / "progress.csv").exists() and time.time() < deadline:
+            time.sleep(0.5)
+        time.sleep(2.0)
+        proc.terminate()     # the driver alone
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert "interrupted: cancelling 1 trials" in stdout, stdout
+    # the interrupt's checkpoint: the first periodic one comes at step 10,000, far beyond these seconds
+    state = json.loads((out / "m0_s0" / "checkpoint" / "state.json").read_text())
+    assert 0 < state["step"] < 10_000
 
 
 def closed_port() -> int:

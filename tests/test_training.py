@@ -17,6 +17,7 @@ import torch
 from controller.learning.replay import Batch
 from controller.policy.contract import ModelError
 from controller.policy.onnx_policy import QPolicy
+from tests.process_helpers import group_gone
 from training.config import TrainConfig, TrainConfigError
 from training.dqn import QNetwork, td_loss
 from training.export import export, load_run
@@ -100,12 +101,13 @@ def test_export_parity_and_the_controller_accepts_it(tiny_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_saves_a_checkpoint_and_says_how_to_resume(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])
+def test_ctrl_c_or_sigterm_saves_a_checkpoint_and_says_how_to_resume(tmp_path, signum):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "mmqn_cli.main", "train", "--steps", "100000", "--learning-starts", "64",
            "--hidden", "16", "--eval-every", "0", "--no-progress", "--out", str(out)]
-    # A new session, and SIGINT to its whole process group, as a terminal's Ctrl-C does:
-    # the env worker gets it too.
+    # A new session, and the signal to its whole process group, as a terminal's Ctrl-C does and
+    # as systemd or a batch scheduler stops a job: the env worker gets it too.
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True)
     try:
@@ -113,8 +115,9 @@ def test_ctrl_c_saves_a_checkpoint_and_says_how_to_resume(tmp_path):
         while not (out / "progress.csv").exists() and time.time() < deadline:
             time.sleep(0.5)
         time.sleep(3.0)
-        os.killpg(proc.pid, signal.SIGINT)
+        os.killpg(proc.pid, signum)
         stdout, stderr = proc.communicate(timeout=120)
+        assert group_gone(proc.pid, 10.0), "a worker outlived the run"
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

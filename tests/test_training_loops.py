@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.process_helpers import alive, children, group_gone
 from training.acting import numpy_q
 from training.config import TrainConfig, TrainConfigError
 from training.device import DeviceChoice, cuda_unavailable_reason, resolve
@@ -134,7 +135,8 @@ def test_a_dead_actor_is_said_in_one_error(tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_a_pipelined_run_with_a_checkpoint(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])
+def test_ctrl_c_or_sigterm_stops_a_pipelined_run_with_a_checkpoint(tmp_path, signum):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "mmqn_cli.main", "train", "--steps", "100000", "--learning-starts", "100",
            "--hidden", "16", "--eval-every", "0", "--loop", "pipelined", "--no-progress", "--out", str(out)]
@@ -145,8 +147,9 @@ def test_ctrl_c_stops_a_pipelined_run_with_a_checkpoint(tmp_path):
         while not (out / "progress.csv").exists() and time.time() < deadline:
             time.sleep(0.5)
         time.sleep(3.0)
-        os.killpg(proc.pid, signal.SIGINT)   # the whole group, as a terminal's Ctrl-C: the actor too
+        os.killpg(proc.pid, signum)   # the whole group, as a terminal's Ctrl-C or systemd: the actor too
         stdout, stderr = proc.communicate(timeout=120)
+        assert group_gone(proc.pid, 10.0), "the actor outlived the run"
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -155,18 +158,6 @@ def test_ctrl_c_stops_a_pipelined_run_with_a_checkpoint(tmp_path):
     assert "resume with: mmqn train --out" in stdout
     state = json.loads((out / "checkpoint" / "state.json").read_text())
     assert state["step"] > 0 and "actor_rng" in state
-
-
-def children(pid: int) -> list[int]:
-    return [int(c) for task in Path(f"/proc/{pid}/task").iterdir()
-            for c in (task / "children").read_text().split()]
-
-
-def alive(pid: int) -> bool:
-    try:   # a zombie has exited: only its parent's wait is missing
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (FileNotFoundError, ProcessLookupError):
-        return False
 
 
 @pytest.mark.slow

@@ -29,7 +29,6 @@ from __future__ import annotations
 import contextlib
 import math
 import multiprocessing
-import signal
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, TextIO
@@ -40,7 +39,7 @@ from controller.learning.replay import FrameReplay
 from training.acting import Acting, env_config, numpy_q
 from training.checkpoint import restore_rng, rng_state
 from training.config import TrainConfig
-from training.run_log import TrainResult, loop_session, progress_postfix
+from training.run_log import TrainResult, loop_session, progress_postfix, worker_signals
 
 if TYPE_CHECKING:
     import csv
@@ -80,7 +79,7 @@ def actor_main(conn: Connection, config_json: str, step: int, saved_rng: dict | 
 
     if learner_end is not None:
         learner_end.close()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)   # a terminal's Ctrl-C is the learner's to act on
+    worker_signals()   # a terminal's Ctrl-C, a group's SIGTERM: the learner's to act on
     config = TrainConfig.from_json(config_json)
     weights = weight_views(buffer, layer_sizes(config))
     acting = Acting(config)
@@ -168,8 +167,8 @@ class ActorProcess:
             with contextlib.suppress(BrokenPipeError, OSError):   # it died: terminate() below
                 self._conn.send(("close",))
             self._process.join(CLOSE_S)
-        if self._process.is_alive():
-            self._process.terminate()
+        if self._process.is_alive():   # SIGKILL: it outlives a SIGTERM by TERM_GRACE_S (worker_signals)
+            self._process.kill()
             self._process.join(CLOSE_S)
         self._conn.close()
 

@@ -1,6 +1,7 @@
 """What both training loops share (training/train.py's sync loop, training/actor.py's pipelined
-one): the progress log and its resume, the progress bar's figures, Ctrl-C between two steps, what
-a loop holds open while it runs (`loop_session`), and the result of a call."""
+one): the progress log and its resume, the progress bar's figures, Ctrl-C (or SIGTERM) between
+two steps, the signals of the processes a loop starts, what a loop holds open while it runs
+(`loop_session`), and the result of a call."""
 
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ import numpy as np
 
 PROGRESS_FIELDS = ("step", "episode", "episode_reward", "episode_length", "epsilon", "loss", "coverage",
                    "collisions", "steps_per_s")
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+TERM_GRACE_S = 60   # a worker sent SIGTERM (its whole group was) ends this long after, if not closed first
 
 
 @dataclass
@@ -65,20 +68,24 @@ def progress_postfix(last_reward: float, loss: float, epsilon: float) -> dict[st
 
 
 class StopRequest:
-    """Ctrl-C (SIGINT) ends the loop between two steps instead of raising wherever it lands:
-    a KeyboardInterrupt inside the vector env's pipe read or a torch call can leave the env
-    worker half-way through a message, and closing it then hangs. A second Ctrl-C raises as
-    usual, for a user who does not want to wait for the checkpoint."""
+    """Ctrl-C (SIGINT) or SIGTERM (`kill`, a scheduler's or systemd's stop) ends the loop between
+    two steps instead of raising wherever it lands: a KeyboardInterrupt inside the vector env's
+    pipe read or a torch call can leave the env worker half-way through a message, and closing
+    it then hangs. The run saves its checkpoint as it stops. A second signal raises
+    KeyboardInterrupt, for a user who does not want to wait for the checkpoint. Both are taken
+    even where the program started with them ignored (a non-interactive shell's `cmd &` ignores
+    SIGINT): `kill -INT` then stops the run as a Ctrl-C would."""
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous = None
+        self._previous: dict[int, Any] = {}
 
     @classmethod
     def install(cls) -> StopRequest:
         stop = cls()
         if threading.current_thread() is threading.main_thread():
-            stop._previous = signal.signal(signal.SIGINT, stop._handle)
+            for signum in STOP_SIGNALS:
+                stop._previous[signum] = signal.signal(signum, stop._handle)
         return stop
 
     def _handle(self, signum, frame) -> None:
@@ -87,9 +94,24 @@ class StopRequest:
         self.requested = True
 
     def restore(self) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
+        self._previous = {}
+
+
+def worker_signals() -> None:
+    """In a process a loop starts (the env worker, the actor): a terminal's Ctrl-C or a SIGTERM
+    reaches the whole process group, and only the learner may act on it (StopRequest), or the
+    worker dies mid-step and the run ends without its checkpoint. So SIGINT is ignored, and a
+    SIGTERM ends the worker only TERM_GRACE_S later (SIGALRM), by when the learner has saved and
+    closed it; a worker whose learner is gone or stuck still ends."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)   # not a handler inherited from the parent (pytest-timeout's)
+    signal.signal(signal.SIGTERM, _term_later)
+
+
+def _term_later(signum, frame) -> None:
+    signal.alarm(TERM_GRACE_S)   # SIGALRM's default action ends the process
 
 
 class Closeable(Protocol):

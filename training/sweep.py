@@ -10,10 +10,13 @@ its final average reward.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import signal
+import threading
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -90,15 +93,36 @@ def finish_trial(trial: Trial, coverage: CoverageSpec | None, progress: bool = T
     return result
 
 
+@contextlib.contextmanager
+def sigterm_as_ctrl_c() -> Iterator[None]:
+    """While a sweep runs, SIGTERM (`kill`, a scheduler's stop) is a Ctrl-C: it raises
+    KeyboardInterrupt, and a run training then stops and saves as on a Ctrl-C (train()'s own
+    handler takes both while it trains). A sweep started in the background from a script, where
+    SIGINT is ignored, can so be stopped cleanly. Only in the main thread, where handlers live."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run_sweep(base: TrainConfig, memories: list[int], seeds: list[int], out: Path, progress: bool = True,
               coverage: CoverageSpec | None = None) -> None:
-    """The local backend: every trial here, one after the other. A Ctrl-C stops the trial it
-    lands in (which saves its checkpoint, training/train.py) and the sweep with it: the next
-    sweep skips the finished trials and resumes that one."""
-    for trial in sweep_trials(base, memories, seeds, out):
-        result = finish_trial(trial, coverage, progress)
-        if result is not None and result.interrupted:
-            raise KeyboardInterrupt
+    """The local backend: every trial here, one after the other. A Ctrl-C or SIGTERM stops the
+    trial it lands in (which saves its checkpoint, training/train.py) and the sweep with it: the
+    next sweep skips the finished trials and resumes that one."""
+    with sigterm_as_ctrl_c():
+        for trial in sweep_trials(base, memories, seeds, out):
+            result = finish_trial(trial, coverage, progress)
+            if result is not None and result.interrupted:
+                raise KeyboardInterrupt
 
 
 def episode_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -11,7 +11,7 @@ task again, up to `max_retries` times, and the retry resumes from the run's last
 (run_trial decides resume when the attempt starts). An exception in training is not retried
 (it would fail again): the trial is reported failed in one line and the others go on.
 
-Ctrl-C on the driver cancels every task: Ray raises the interrupt in each running task, where
+Ctrl-C (or SIGTERM) on the driver cancels every task: Ray raises the interrupt in each running task, where
 train()'s SIGINT handler stops between two steps and saves a checkpoint, and the sweep waits
 for those checkpoints (up to CANCEL_GRACE_S; a second Ctrl-C stops waiting) before it ends. A
 task killed before it saved keeps its last periodic checkpoint. Either way the next sweep
@@ -37,7 +37,7 @@ from ray.exceptions import RayError, RayTaskError, TaskCancelledError, WorkerCra
 
 from controller.errors import UserInputError
 from training.config import LoopMode, TrainConfig
-from training.sweep import Trial, finish_trial, sweep_trials, trial_done
+from training.sweep import Trial, finish_trial, sigterm_as_ctrl_c, sweep_trials, trial_done
 from training.sweep_coverage import CoverageSpec, measured
 
 MAX_RETRIES = 3          # a trial's worker may die this many times before the trial is failed
@@ -213,19 +213,21 @@ def run_sweep_ray(base: TrainConfig, memories: list[int], seeds: list[int], out:
         return outcome
     owned = connect(address, num_cpus)
     refs: dict = {}
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        marker = uuid.uuid4().hex
-        (out / MARKER).write_text(marker + "\n")
-        board = _Board.remote()
-        for t in todo:
-            ref = _trial_task.options(name=f"mmqn-sweep-{t.name}", num_cpus=cpus_per_trial(t.config),
-                                      max_retries=max_retries, retry_exceptions=False)
-            refs[ref.remote(t, marker, board, train_fn, coverage)] = t
-        _wait(refs, board, outcome, len(trials), progress, say, poll_s, max_retries)
-    except KeyboardInterrupt:
-        _cancel(refs, say)
-        raise
+    try:   # SIGTERM as Ctrl-C from here: ray.init installs a SIGTERM handler of its own, which only dies
+        with sigterm_as_ctrl_c():
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+                marker = uuid.uuid4().hex
+                (out / MARKER).write_text(marker + "\n")
+                board = _Board.remote()
+                for t in todo:
+                    ref = _trial_task.options(name=f"mmqn-sweep-{t.name}", num_cpus=cpus_per_trial(t.config),
+                                              max_retries=max_retries, retry_exceptions=False)
+                    refs[ref.remote(t, marker, board, train_fn, coverage)] = t
+                _wait(refs, board, outcome, len(trials), progress, say, poll_s, max_retries)
+            except KeyboardInterrupt:
+                _cancel(refs, say)
+                raise
     finally:
         if owned:
             ray.shutdown()

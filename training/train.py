@@ -14,7 +14,6 @@ from __future__ import annotations
 import csv
 import functools
 import math
-import signal
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -40,7 +39,15 @@ from training.dqn import (
     optimizer_state_arrays,
 )
 from training.evaluate import evaluate_greedy
-from training.run_log import PROGRESS_FIELDS, LoopOutputs, TrainResult, loop_session, progress_postfix, truncate_log
+from training.run_log import (
+    PROGRESS_FIELDS,
+    LoopOutputs,
+    TrainResult,
+    loop_session,
+    progress_postfix,
+    truncate_log,
+    worker_signals,
+)
 
 __all__ = ["TrainResult", "Trainer", "env_config", "progress_postfix", "train", "truncate_log"]
 
@@ -50,9 +57,8 @@ def _make_env(config: TrainConfig):
 
 
 def _worker_env(config: EnvConfig) -> ExplorationEnv:
-    """Runs in the env worker: a terminal's Ctrl-C reaches the whole process group, and
-    only the learner may act on it (StopRequest), or the worker dies mid-step."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    """Runs in the env worker: the learner acts on Ctrl-C and SIGTERM (run_log.worker_signals)."""
+    worker_signals()
     return ExplorationEnv(config)
 
 

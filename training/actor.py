@@ -164,7 +164,7 @@ class ActorProcess:
 
     def close(self) -> None:
         if self._process.is_alive():
-            with contextlib.suppress(BrokenPipeError, OSError):   # it died: terminate() below
+            with contextlib.suppress(BrokenPipeError, OSError):   # it died: kill() below
                 self._conn.send(("close",))
             self._process.join(CLOSE_S)
         if self._process.is_alive():   # SIGKILL: it outlives a SIGTERM by TERM_GRACE_S (worker_signals)

@@ -101,13 +101,13 @@ def test_export_parity_and_the_controller_accepts_it(tiny_run, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])
-def test_ctrl_c_or_sigterm_saves_a_checkpoint_and_says_how_to_resume(tmp_path, signum):
+def test_sigterm_to_the_group_saves_a_checkpoint_and_says_how_to_resume(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "mmqn_cli.main", "train", "--steps", "100000", "--learning-starts", "64",
            "--hidden", "16", "--eval-every", "0", "--no-progress", "--out", str(out)]
-    # A new session, and the signal to its whole process group, as a terminal's Ctrl-C does and
-    # as systemd or a batch scheduler stops a job: the env worker gets it too.
+    # A new session, and SIGTERM to its whole process group, as systemd or a batch scheduler stops
+    # a job: the env worker gets it too. (Ctrl-C takes the same path, StopRequest and
+    # worker_signals: the pipelined loop's test sends it, tests/test_training_loops.py.)
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONPATH": str(ROOT)}, start_new_session=True)
     try:
@@ -115,7 +115,7 @@ def test_ctrl_c_or_sigterm_saves_a_checkpoint_and_says_how_to_resume(tmp_path, s
         while not (out / "progress.csv").exists() and time.time() < deadline:
             time.sleep(0.5)
         time.sleep(3.0)
-        os.killpg(proc.pid, signum)
+        os.killpg(proc.pid, signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=120)
         assert group_gone(proc.pid, 10.0), "a worker outlived the run"
     finally:

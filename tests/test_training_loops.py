@@ -135,8 +135,8 @@ def test_a_dead_actor_is_said_in_one_error(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl_c", "sigterm"])
-def test_ctrl_c_or_sigterm_stops_a_pipelined_run_with_a_checkpoint(tmp_path, signum):
+def test_ctrl_c_stops_a_pipelined_run_with_a_checkpoint(tmp_path):
+    # (SIGTERM takes the same path, StopRequest and worker_signals: the sync loop's test sends it.)
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "mmqn_cli.main", "train", "--steps", "100000", "--learning-starts", "100",
            "--hidden", "16", "--eval-every", "0", "--loop", "pipelined", "--no-progress", "--out", str(out)]
@@ -147,7 +147,7 @@ def test_ctrl_c_or_sigterm_stops_a_pipelined_run_with_a_checkpoint(tmp_path, sig
         while not (out / "progress.csv").exists() and time.time() < deadline:
             time.sleep(0.5)
         time.sleep(3.0)
-        os.killpg(proc.pid, signum)   # the whole group, as a terminal's Ctrl-C or systemd: the actor too
+        os.killpg(proc.pid, signal.SIGINT)   # the whole group, as a terminal's Ctrl-C: the actor too
         stdout, stderr = proc.communicate(timeout=120)
         assert group_gone(proc.pid, 10.0), "the actor outlived the run"
     finally:

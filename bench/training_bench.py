@@ -53,10 +53,10 @@ def _loop_rate(config: TrainConfig) -> float:
     return (s1 - s0) / (t1 - t0)
 
 
-def _sb3_rate(config: TrainConfig) -> float:
+def _sb3_rate(config: TrainConfig, threads: int = DEFAULT_THREADS) -> float:
     """Stable-Baselines3's DQN on the same perception (training/sb3_baseline.py), its steps/s once
-    learning runs, with torch on every core as by default (what a user of SB3 gets here; its env
-    steps in the same process, so an update may use both cores)."""
+    learning runs, with torch on `threads` cores: every core by default (what a user of SB3 gets
+    here; its env steps in the same process, so an update may use both cores)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Clock(BaseCallback):
@@ -70,26 +70,27 @@ def _sb3_rate(config: TrainConfig) -> float:
             return True
 
     clock = Clock()
-    threads = torch.get_num_threads()
-    torch.set_num_threads(DEFAULT_THREADS)
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
     try:
         train_sb3_dqn(config, None, callback=clock)
     finally:
-        torch.set_num_threads(threads)
+        torch.set_num_threads(before)
     (s0, t0), (s1, t1) = clock.marks
     return (s1 - s0) / (t1 - t0)
 
 
 def run(quick: bool = False) -> list[Result]:
     # quick (the CLI test's smoke run): three logged episodes after learning starts, as the full
-    # run has more of; the ratios are only meaningful from the full run
-    steps, episode = (1_000, 250) if quick else (6_000, 500)
-    config = TrainConfig(total_steps=steps, learning_starts=300 if quick else 500, eval_every=0,
+    # run has more of, and SB3 on one thread (two threads thrash on a busy 2-core CI machine: 4
+    # steps/s were seen); the ratios are only meaningful from the full run
+    steps, episode, starts = (600, 150, 150) if quick else (6_000, 500, 500)
+    config = TrainConfig(total_steps=steps, learning_starts=starts, eval_every=0,
                          checkpoint_every=10**9, max_episode_steps=episode)
-    sb3 = _sb3_rate(config)   # first: our trainer sets torch to one thread for the process
+    sb3 = _sb3_rate(config, 1 if quick else DEFAULT_THREADS)   # first: our trainer sets one thread
     sync = _loop_rate(config)
     pipelined = _loop_rate(replace(config, loop="pipelined"))
-    env = _env_alone(config, 2_000 if quick else 4_000)
+    env = _env_alone(config, 500 if quick else 4_000)
     return [
         result("training loop, sync", sync, "steps/s", "env alone, one process", env),
         result("training loop, pipelined", pipelined, "steps/s", "env alone, one process", env),

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from controller.errors import UserInputError
 from controller.validation import check_output_file, write_atomic
-from mmqn_cli.inputs import check_model
+from mmqn_cli.inputs import check_model, held_out_maps
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -101,13 +101,7 @@ def _map_seeds(first: int | None, episodes: int) -> range:
     """The held-out seeds from --first-map-seed, one per episode; never a training map's."""
     from hil_sim.world.maps import HELDOUT_SEEDS
 
-    if first is None:
-        return HELDOUT_SEEDS
-    last = HELDOUT_SEEDS.stop - episodes
-    if not HELDOUT_SEEDS.start <= first <= last:
-        raise UserInputError(f"--first-map-seed {first}: expected a held-out seed in [{HELDOUT_SEEDS.start}, "
-                             f"{last}] (training maps are never evaluated; {episodes} episodes from it)")
-    return range(first, HELDOUT_SEEDS.stop)
+    return HELDOUT_SEEDS if first is None else held_out_maps(first, episodes, "--first-map-seed")
 
 
 def _families(given: list[str] | None) -> tuple[str, ...]:

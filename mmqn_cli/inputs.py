@@ -1,5 +1,6 @@
 """The inputs a command reads, checked before any work starts, in one line each: a model
-file with the controller's own check, a training run's checkpoint read in full."""
+file with the controller's own check, a training run's checkpoint read in full, the held-out
+maps an evaluation starts from."""
 
 from __future__ import annotations
 
@@ -77,3 +78,15 @@ def train_config(**values: Any) -> Any:
         message = str(error)
         raise TrainConfigError("steps" + message[len("total_steps"):] if message.startswith("total_steps")
                                else message) from None
+
+
+def held_out_maps(first: int, episodes: int, flag: str) -> range:
+    """The held-out map seeds from `first` on, with room for `episodes` of them (one a map; at
+    least one): `flag` names the option in the error. Training maps are never evaluated."""
+    from hil_sim.world.maps import HELDOUT_SEEDS
+
+    last = HELDOUT_SEEDS.stop - max(episodes, 1)
+    if not HELDOUT_SEEDS.start <= first <= last:
+        raise UserInputError(f"{flag} {first}: expected a held-out seed in [{HELDOUT_SEEDS.start}, {last}] "
+                             f"(training maps are never evaluated; {episodes} episodes from it)")
+    return range(first, HELDOUT_SEEDS.stop)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from controller.errors import UserInputError
 from controller.validation import check_output_dir, write_atomic
-from mmqn_cli.inputs import read_run, require, train_config
+from mmqn_cli.inputs import held_out_maps, read_run, require, train_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,17 +63,13 @@ def check_runs(base, memories: list[int], seeds: list[int], out: Path) -> None:
 def coverage_spec(args: argparse.Namespace):
     """--coverage-*, checked: None with --coverage-episodes 0; the maps must be held-out ones,
     one per episode (training maps are never evaluated)."""
-    from hil_sim.world.maps import HELDOUT_SEEDS
     from training.sweep_coverage import CoverageSpec
 
     episodes, steps, first = args.coverage_episodes, args.coverage_steps, args.coverage_first_map_seed
     if episodes < 0 or steps < 1:
         raise UserInputError(f"--coverage-episodes {episodes} --coverage-steps {steps}: expected episodes >= 0 "
                              "(0: no coverage) and steps >= 1")
-    last = HELDOUT_SEEDS.stop - max(episodes, 1)
-    if not HELDOUT_SEEDS.start <= first <= last:
-        raise UserInputError(f"--coverage-first-map-seed {first}: expected a held-out seed in "
-                             f"[{HELDOUT_SEEDS.start}, {last}] ({episodes} episodes from it)")
+    held_out_maps(first, episodes, "--coverage-first-map-seed")
     return CoverageSpec(episodes, steps, first) if episodes else None
 
 

@@ -82,21 +82,28 @@ def _sb3_rate(config: TrainConfig, threads: int = DEFAULT_THREADS) -> float:
 
 def run(quick: bool = False) -> list[Result]:
     # quick (the CLI test's smoke run): three logged episodes after learning starts, as the full
-    # run has more of, and SB3 on one thread (two threads thrash on a busy 2-core CI machine: 4
-    # steps/s were seen); the ratios are only meaningful from the full run
+    # run has more of, and SB3 on one thread only (two threads thrash on a busy 2-core CI machine:
+    # 4 steps/s were seen); the ratios are only meaningful from the full run
     steps, episode, starts = (600, 150, 150) if quick else (6_000, 500, 500)
     config = TrainConfig(total_steps=steps, learning_starts=starts, eval_every=0,
                          checkpoint_every=10**9, max_episode_steps=episode)
-    sb3 = _sb3_rate(config, 1 if quick else DEFAULT_THREADS)   # first: our trainer sets one thread
+    # SB3 first (our trainer sets one thread for the process), on torch's default threads and on
+    # one: the baseline is the faster, so the ratio is against SB3 at its best here
+    thread_counts = (1,) if quick else tuple(sorted({1, DEFAULT_THREADS}))
+    sb3_rates = {threads: _sb3_rate(config, threads) for threads in thread_counts}
+    sb3_threads = max(sb3_rates, key=lambda t: sb3_rates[t])
+    sb3 = sb3_rates[sb3_threads]
     sync = _loop_rate(config)
     pipelined = _loop_rate(replace(config, loop="pipelined"))
     env = _env_alone(config, 500 if quick else 4_000)
     return [
+        *(result(f"SB3 DQN, {t} torch thread{'s' if t > 1 else ''}", rate, "steps/s", "env alone, one process", env)
+          for t, rate in sb3_rates.items()),
         result("training loop, sync", sync, "steps/s", "env alone, one process", env),
         result("training loop, pipelined", pipelined, "steps/s", "env alone, one process", env),
         result("pipelined vs env alone (ratio)", pipelined / env, "x", f"env alone {env:.0f} steps/s", 1.0,
                ">= 0.78"),
-        result("pipelined vs SB3 DQN (ratio)", pipelined / sb3, "x", f"SB3 DQN {sb3:.0f} steps/s, same perception",
+        result("pipelined vs SB3 DQN (ratio)", pipelined / sb3, "x", f"SB3 DQN {sb3:.0f} steps/s ({sb3_threads} thr)",
                1.0, ">= 3"),
         result("pipelined vs sync (ratio)", pipelined / sync, "x", f"sync loop {sync:.0f} steps/s", 1.0),
         result("100k-step run, projected", 100_000 / pipelined, "s", "env alone for 100k steps", 100_000 / env,

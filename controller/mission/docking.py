@@ -34,6 +34,7 @@ import numpy as np
 from controller import validation
 from controller.actions import LEFT
 from controller.geometry import wrap_angle
+from controller.mission.dock_pose import DockPose, blend, dead_reckon
 from controller.safety.shield import ShieldConfig, ahead_blocked
 
 DETOUR_S = 1.5    # APPROACH: straight on this long after turning clear of an edge kept beside the body
@@ -118,13 +119,6 @@ class DockingConfig:
         return self.undock_distance / self.backoff_speed, self.undock_turn_rad / angular_speed
 
 
-class DockPose(NamedTuple):
-    """The dock face in the robot frame: centre (x, y), outward normal yaw."""
-    x: float
-    y: float
-    yaw: float
-
-
 class Surroundings(NamedTuple):
     """The shield's inputs this step (controller/safety/shield.py), for the dock exception."""
     ranges: np.ndarray            # fused perception vector, metres
@@ -180,24 +174,6 @@ def failed(state: DockingState | None) -> bool:
 
 
 # -- geometry ------------------------------------------------------------------------------------
-
-
-def dead_reckon(pose: DockPose, linear: float, angular: float, dt: float) -> DockPose:
-    """The dock in the robot frame after the robot drove (linear, angular) for dt (exact arc)."""
-    dtheta = angular * dt
-    if abs(dtheta) < 1e-9:
-        mx, my = linear * dt, 0.0
-    else:
-        radius = linear / angular
-        mx, my = radius * math.sin(dtheta), radius * (1.0 - math.cos(dtheta))
-    c, s = math.cos(dtheta), math.sin(dtheta)
-    px, py = pose.x - mx, pose.y - my
-    return DockPose(c * px + s * py, -s * px + c * py, wrap_angle(pose.yaw - dtheta))
-
-
-def blend(carried: DockPose, seen: DockPose, weight: float) -> DockPose:
-    yaw = wrap_angle(carried.yaw + weight * wrap_angle(seen.yaw - carried.yaw))
-    return DockPose(carried.x + weight * (seen.x - carried.x), carried.y + weight * (seen.y - carried.y), yaw)
 
 
 def axis_errors(pose: DockPose, cfg: DockingConfig) -> tuple[float, float, float]:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from controller.actions import FORWARD, LEFT, RIGHT
-from controller.core import state
+from controller.core import report, state
 from controller.core.command import Command, Drive, StepSample
 from controller.core.config import ControllerConfig, ControllerConfigError
 from controller.core.place import PlaceKeeper
@@ -34,7 +34,6 @@ from controller.perception.readings import (
     DockReading,
     Readings,
     Track,
-    battery_note,
     battery_problem,
     depth_problem,
     dock_problem,
@@ -354,21 +353,7 @@ class Controller:
 
     def diagnostics(self, now: float) -> dict[str, Any]:
         """What the node publishes on `diagnostics`; built on demand, off the step's hot path."""
-        ages = {name: (None if t.latest is None else round(t.age(now), 4)) for name, t in self._tracks.items()}
-        refused = {name: t.refused for name, t in self._tracks.items() if t.refused}
-        reason = self._last.reason if self._last is not None else "not started"
-        battery = self._tracks["battery"].latest
-        t, d = self._transition, self._docking
-        return {"mode": self.mode_state.mode.value, "reason": reason, "fault": self._fault or "",
-                "sensor_ages": ages, "refused": refused, "learning": self.learning, "vetoes": self.vetoes,
-                "collisions": self.collisions, "model_id": self.policy.model_id, "provider": self.policy.provider,
-                "steps": self.steps, "battery": self._battery(now),
-                "battery_note": (battery_note(battery) or "") if battery is not None else "",
-                "transition": {} if t is None else {"source": t.source.value, "target": t.target.value,
-                                                    "reason": t.reason, "battery": t.battery, "time": t.time},
-                "docking": {} if d is None else {"phase": d.phase.value, "attempt": d.attempt,
-                                                 "failures": "; ".join(d.failures)},
-                **self.place.diagnostics(), **({} if self.place_feed is None else self.place_feed.diagnostics())}
+        return report.controller_diagnostics(self, now)
 
     def place_trail(self) -> np.ndarray | None:
         """The trail home in the odom frame, (N, 2), dock's end first; None while unreliable."""

@@ -50,11 +50,11 @@ from controller.errors import UserInputError
 from controller.learning.learning_core import OnlineConfig
 from controller.learning.runtime import OnlineRuntime
 from controller.mission.modes import Mode
-from controller.perception.readings import DepthReading, RangeReading, Readings, dock_frame_problem
 from controller.policy.contract import check_model_file
 from controller.policy.model_file import read_weights
 from controller.policy.onnx_policy import PolicyConfig, QPolicy
 from controller.ros import conversions as rc
+from controller.ros.latest import LatestReadings
 from controller.ros.parameters import (
     NODE_NAME,
     PARAMS,
@@ -109,22 +109,21 @@ class ControllerNode(Node):
         # Learning on at start-up: continue from the newest intact checkpoint (applied at the first tick).
         self._resume = self.runtime.load_latest() if self.config.learning else None
         self.controller: Controller | None = None   # made at the first tick: under sim time, /clock's time
-        self._latest: dict[str, Any] = dict.fromkeys(("depth", "battery", "dock", "bumper", "odom"))
-        self._ir: list[tuple[float, float] | None] = [None, None, None]
-        self._ir_reading: RangeReading | None = None
         self._problems: dict[str, str] = {}          # bad messages and QoS mismatches, for diagnostics
+        self._inputs = LatestReadings(self.get_logger(), self._problems)
         self._mode: Mode | None = None
         self._loop = (0.0, 0.0)                     # last and max step + publish time since the last report
         self._reported: tuple[str, str] | None = None
         self._reported_at = -math.inf
 
         sensor = qos_profile_sensor_data     # best effort, keep last 5: matches any publisher
-        self._subscribe(Image, "depth/image_raw", self._on_depth, sensor)
+        inputs = self._inputs                # subscriptions only convert and store (controller/ros/latest.py)
+        self._subscribe(Image, "depth/image_raw", inputs.depth, sensor)
         for index, topic in enumerate(IR_TOPICS):
-            self._subscribe(Range, topic, lambda msg, i=index: self._on_ir(i, msg), sensor)
-        self._subscribe(BatteryState, "battery_state", self._on_battery, sensor)
-        self._subscribe(PoseStamped, "detected_dock_pose", self._on_dock, sensor)
-        self._subscribe(Bool, "bumper", self._on_bumper, sensor)
+            self._subscribe(Range, topic, lambda msg, i=index: inputs.ir(i, msg), sensor)
+        self._subscribe(BatteryState, "battery_state", inputs.battery, sensor)
+        self._subscribe(PoseStamped, "detected_dock_pose", inputs.dock, sensor)
+        self._subscribe(Bool, "bumper", lambda msg: inputs.bumper(msg, self._now()), sensor)
         self._subscribe(Odometry, "odom", self._on_odom, sensor)   # optional: none is not a fault
         self._cmd = self._publisher(Twist, "cmd_vel", QoSProfile(depth=10))
         self._diag = self._publisher(DiagnosticArray, "diagnostics", QoSProfile(depth=10))
@@ -189,55 +188,9 @@ class ControllerNode(Node):
 
     # -- subscriptions: convert and store ---------------------------------------------------
 
-    def _store(self, name: str, convert: Any, msg: Any) -> None:
-        try:
-            self._latest[name] = convert(msg)
-        except ValueError as error:      # a malformed message is refused, never a crash
-            self._problems[name] = str(error)
-            self.get_logger().warning(f"{name}: message refused: {error}", throttle_duration_sec=5.0)
-        else:
-            self._problems.pop(name, None)   # reported until a good message comes
-
-    def _on_depth(self, msg: Image) -> None:
-        self._store("depth", lambda m: DepthReading(rc.image_to_depth(m), rc.stamp_of(m)), msg)
-
-    def _on_battery(self, msg: BatteryState) -> None:
-        self._store("battery", rc.battery_to_reading, msg)
-
-    def _on_dock(self, msg: PoseStamped) -> None:
-        problem = dock_frame_problem(msg.header.frame_id)
-        if problem is not None:      # never drive toward a pose in another frame
-            self._problems["dock"] = f"detected_dock_pose: {problem}"
-            self.get_logger().warning(f"dock: message refused: {problem}", throttle_duration_sec=5.0)
-            return
-        self._store("dock", rc.pose_to_dock, msg)
-
     def _on_odom(self, msg: Odometry) -> None:
-        problem = rc.odometry_problem(msg)
-        if problem is not None:      # a pose in another frame, or of another body, is no way home
-            self._problems["odom"] = f"odom: {problem}"
-            self.get_logger().warning(f"odom: message refused: {problem}", throttle_duration_sec=5.0)
-            return
-        self._trail.frame_id = msg.header.frame_id
-        self._store("odom", rc.odometry_to_reading, msg)
-
-    def _on_bumper(self, msg: Bool) -> None:
-        """A Bool has no stamp: it takes this node's clock at arrival. Under use_sim_time that
-        clock reads 0 until the first /clock, and a bumper stamped 0 would read as stale at the
-        first tick (a SAFE_STOP held until the next bumper): it is dropped, the next one counts.
-        The callbacks of one tick need not run in publishing order (the bumper goes out after
-        /clock), so this happens whenever the first bumper beats the first /clock."""
-        now = self._now()
-        if now > 0.0:
-            self._store("bumper", lambda m: rc.bool_to_bumper(m, now), msg)
-
-    def _on_ir(self, index: int, msg: Range) -> None:
-        """The core takes the three sensors as one reading, stamped by the oldest of them:
-        a sensor that stops publishing makes the whole reading stale, as it should."""
-        self._ir[index] = (rc.range_to_value(msg), rc.stamp_of(msg))
-        if all(self._ir):
-            values, stamps = zip(*self._ir, strict=False)
-            self._ir_reading = RangeReading(np.array(values, dtype=np.float32), min(stamps))
+        if self._inputs.odom(msg):   # the trail home goes out in the odometry's frame, as received
+            self._trail.frame_id = msg.header.frame_id
 
     # -- the control loop ---------------------------------------------------------------------
 
@@ -253,11 +206,8 @@ class ControllerNode(Node):
             if self._resume is not None:   # a real restart: learning state exact, a new episode
                 self.runtime.restore(self._resume, exact=False)
                 self._resume = None
-        latest = self._latest
-        readings = Readings(latest["depth"], self._ir_reading, latest["battery"], latest["dock"], latest["bumper"],
-                            odom=latest["odom"])
         try:
-            command = self.runtime.step(readings, now)
+            command = self.runtime.step(self._inputs.readings(), now)
         except Exception as error:  # noqa: BLE001 - whatever failed, the robot stops and says why
             command = Command(0.0, 0.0, Mode.SAFE_STOP, None, f"controller step failed: {error}")
             self.get_logger().error(command.reason, throttle_duration_sec=5.0)

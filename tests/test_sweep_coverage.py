@@ -21,13 +21,16 @@ TINY = TrainConfig(total_steps=300, learning_starts=64, batch_size=32, replay_si
 
 def test_a_resumed_sweep_measures_its_finished_runs_once_per_setting(tmp_path):
     out = tmp_path / "sweep"
-    run_sweep(TINY, [0], [0], out, progress=False)            # reward only, as before coverage
+    said: list[str] = []
+    run_sweep(TINY, [0], [0], out, progress=False, say=said.append)   # reward only, as before coverage
     run = run_dir(out, 0, 0)
+    assert len(said) == 1 and said[0].startswith("m0_s0: finished, 300 steps (") and "coverage" not in said[0]
     assert not (run / COVERAGE_FILE).exists()
     trained = (run / "progress.csv").read_text(), (run / "checkpoint" / "weights.npz").read_bytes()
 
     spec = CoverageSpec(episodes=2, steps=30)
-    run_sweep(TINY, [0], [0], out, progress=False, coverage=spec)
+    run_sweep(TINY, [0], [0], out, progress=False, coverage=spec, say=said.append)
+    assert len(said) == 1     # trained before: measured, and nothing said of training it
     assert ((run / "progress.csv").read_text(), (run / "checkpoint" / "weights.npz").read_bytes()) == trained
     data = measured(run, spec)
     assert data is not None and data["spec"] == {"episodes": 2, "steps": 30, "first_map_seed": 10_040}

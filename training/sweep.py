@@ -93,6 +93,17 @@ def finish_trial(trial: Trial, coverage: CoverageSpec | None, progress: bool = T
     return result
 
 
+def finished_line(name: str, result: dict) -> str:
+    """What a sweep says of a trial it has finished (both backends): its steps and training
+    seconds, where it resumed from, and its validation coverage where measured."""
+    retried = f", attempt {result['attempt']}" if result.get("attempt", 1) > 1 else ""
+    coverage = "" if result.get("coverage") is None else f"; validation coverage {result['coverage']:.1%}"
+    if result["started_at"] >= result["steps"]:
+        return f"{name}: had trained its {result['steps']} steps before{retried}{coverage}"
+    resumed = f", resumed from step {result['started_at']}" if result["started_at"] else ""
+    return f"{name}: finished, {result['steps']} steps ({result['seconds']:.0f} s{resumed}{retried}){coverage}"
+
+
 @contextlib.contextmanager
 def sigterm_as_ctrl_c() -> Iterator[None]:
     """While a sweep runs, SIGTERM (`kill`, a scheduler's stop) is a Ctrl-C: it raises
@@ -114,7 +125,7 @@ def sigterm_as_ctrl_c() -> Iterator[None]:
 
 
 def run_sweep(base: TrainConfig, memories: list[int], seeds: list[int], out: Path, progress: bool = True,
-              coverage: CoverageSpec | None = None) -> None:
+              coverage: CoverageSpec | None = None, say: Callable[[str], None] = print) -> None:
     """The local backend: every trial here, one after the other. A Ctrl-C or SIGTERM stops the
     trial it lands in (which saves its checkpoint, training/train.py) and the sweep with it: the
     next sweep skips the finished trials and resumes that one."""
@@ -123,6 +134,11 @@ def run_sweep(base: TrainConfig, memories: list[int], seeds: list[int], out: Pat
             result = finish_trial(trial, coverage, progress)
             if result is not None and result.interrupted:
                 raise KeyboardInterrupt
+            if result is not None:   # a trial finished before says nothing, as on Ray
+                figures = measured(trial.run, coverage) if coverage is not None else None
+                say(finished_line(trial.name, {"steps": result.steps, "started_at": result.started_at,
+                                               "seconds": result.seconds,
+                                               "coverage": None if figures is None else figures["coverage"]}))
 
 
 def episode_curve(run: Path) -> tuple[np.ndarray, np.ndarray]:

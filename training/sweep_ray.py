@@ -37,7 +37,7 @@ from ray.exceptions import RayError, RayTaskError, TaskCancelledError, WorkerCra
 
 from controller.errors import UserInputError
 from training.config import LoopMode, TrainConfig
-from training.sweep import Trial, finish_trial, sigterm_as_ctrl_c, sweep_trials, trial_done
+from training.sweep import Trial, finish_trial, finished_line, sigterm_as_ctrl_c, sweep_trials, trial_done
 from training.sweep_coverage import CoverageSpec, measured
 
 MAX_RETRIES = 3          # a trial's worker may die this many times before the trial is failed
@@ -181,15 +181,6 @@ def failure_line(error: BaseException, retries: int = MAX_RETRIES) -> str:
     return f"{type(error).__name__}: {text[0] if text else ''}".rstrip(": ")
 
 
-def _finished_line(name: str, result: dict) -> str:
-    retried = f", attempt {result['attempt']}" if result["attempt"] > 1 else ""
-    coverage = "" if result.get("coverage") is None else f"; validation coverage {result['coverage']:.1%}"
-    if result["started_at"] >= result["steps"]:
-        return f"{name}: had trained its {result['steps']} steps before{retried}{coverage}"
-    resumed = f", resumed from step {result['started_at']}" if result["started_at"] else ""
-    return f"{name}: finished, {result['steps']} steps ({result['seconds']:.0f} s{resumed}{retried}){coverage}"
-
-
 def cpus_per_trial(config: TrainConfig) -> int:
     """What Ray reserves for one trial: the pipelined loop keeps its learner and its acting env
     worker busy at once (docs/training.md, Throughput), the sync loop about one core's worth."""
@@ -252,7 +243,7 @@ def _wait(refs: dict, board, outcome: SweepOutcome, total: int, progress: bool, 
                 say(f"{trial.name}: failed: {outcome.failed[trial.name]}")
             else:
                 outcome.done.append(trial.name)
-                say(_finished_line(trial.name, result))
+                say(finished_line(trial.name, result))
         try:
             now = ray.get(board.snapshot.remote(), timeout=30)
         except RayError:   # the board is only for the counts: without it, every queued trial is "pending"

@@ -284,3 +284,46 @@ def test_a_loop_session_opens_nothing_when_its_worker_cannot_start_and_closes_al
         raise ValueError("mid-loop")
     assert events == ["log opened", "log closed", "worker closed"]
     assert signal.getsignal(signal.SIGINT) == before
+
+
+def test_the_pipelined_loop_evaluates_beside_training_as_the_learner_would(tmp_path):
+    from training.evaluate import evaluate_greedy
+
+    config = replace(PIPELINED, eval_every=120, eval_episodes=1, eval_steps=20)
+    result = train(config, tmp_path / "run", progress=False)
+    assert result.steps == config.total_steps
+    # every evaluation's rows are in eval.csv when train() returns: the one at the last step too
+    lines = (tmp_path / "run" / "eval.csv").read_text().splitlines()
+    header, rows = lines[0].split(","), [dict(zip(lines[0].split(","), r.split(","), strict=True)) for r in lines[1:]]
+    assert header[0] == "step" and [int(r["step"]) for r in rows] == [120, 120, 240, 240]
+    # the figures at the last step are those of the learner's network evaluated in the learner
+    expected = evaluate_greedy(load_run(tmp_path / "run")[1], config, config.eval_episodes, config.eval_steps)
+    for row, want in zip(rows[2:], expected, strict=True):
+        assert {k: row[k] for k in ("map_seed", "shield")} == {"map_seed": str(want["map_seed"]),
+                                                                "shield": str(want["shield"])}
+        for key in ("coverage", "collisions_per_1000", "reward", "vetoes"):
+            assert float(row[key]) == pytest.approx(float(want[key]), rel=1e-6), key
+
+
+def _sleep_long(*args) -> None:
+    time.sleep(60)
+
+
+def _fail(*args) -> None:
+    raise RuntimeError("broken map")
+
+
+@pytest.mark.parametrize(("target", "said"), [(_sleep_long, "did not finish in 1 s and was stopped"),
+                                              (_fail, "failed (exit code 1")])
+def test_an_evaluation_that_hangs_or_fails_is_said_and_training_goes_on(tmp_path, monkeypatch, target, said):
+    import training.eval_worker as eval_worker
+
+    monkeypatch.setattr(eval_worker, "eval_main", target)
+    lines: list[str] = []
+    evals = eval_worker.BackgroundEval(TINY, tmp_path / "eval.csv", say=lines.append)
+    evals.start(120, [])
+    evals.wait(timeout_s=1.0)
+    assert len(lines) == 1 and said in lines[0] and "step 120" in lines[0] and "eval.csv" in lines[0]
+    assert not (tmp_path / "eval.csv").exists()
+    evals.wait()   # nothing running: nothing said
+    assert len(lines) == 1

@@ -17,6 +17,8 @@ What changes against the sync loop, and what does not (docs/training.md, Speed):
   old), and an update draws from transitions up to `pipeline_chunk` steps older than the sync
   loop's would. With the default 50 steps (10 s of robot time) against a 10,000-step replay and a
   1,000-step target period, both lags are small;
+- the periodic evaluation runs in a process of its own beside training (training/eval_worker.py),
+  on a copy of the weights at its step, where the sync loop stops for it;
 - the actor's ε-greedy draws and odometry drift seeds come from its own generator (seeded from
   the run's seed, kept in the checkpoint), the learner's batches from the trainer's: a seed gives
   the same weights run after run in this mode, other weights than the sync loop's.
@@ -39,6 +41,7 @@ from controller.learning.replay import FrameReplay
 from training.acting import Acting, env_config, numpy_q
 from training.checkpoint import restore_rng, rng_state
 from training.config import TrainConfig
+from training.eval_worker import BackgroundEval
 from training.run_log import TrainResult, loop_session, progress_postfix, worker_signals
 
 if TYPE_CHECKING:
@@ -186,7 +189,6 @@ class Learner(Protocol):
     def weights(self) -> list[tuple[np.ndarray, np.ndarray]]: ...
     def updates(self, m: int) -> float: ...
     def sync_target(self) -> None: ...
-    def evaluate(self) -> None: ...
     def save(self) -> None: ...
     def open_log(self) -> tuple[csv.DictWriter, TextIO]: ...
 
@@ -195,6 +197,7 @@ def run_pipelined(trainer: Learner, progress: bool) -> TrainResult:
     cfg = trainer.config
     t0, start_step, interrupted = time.perf_counter(), trainer.step, False
     loss, last_reward = math.nan, math.nan
+    evals = BackgroundEval(cfg, trainer.run_dir / "eval.csv")   # training/eval_worker.py
     with loop_session(lambda: ActorProcess(cfg, trainer.step, trainer.actor_rng), trainer.open_log,
                       cfg.total_steps, trainer.step, progress) as (actor, out):
         try:
@@ -217,12 +220,13 @@ def run_pipelined(trainer: Learner, progress: bool) -> TrainResult:
                     epsilon = trainer.acting.schedule.value(trainer.step)
                     out.bar.set_postfix(progress_postfix(last_reward, loss, epsilon))
                 if cfg.eval_every and _crossed(before, trainer.step, cfg.eval_every):
-                    trainer.evaluate()
+                    evals.start(trainer.step, trainer.weights())
                 if _crossed(before, trainer.step, cfg.checkpoint_every):
                     trainer.save()
         except KeyboardInterrupt:   # a second Ctrl-C
             interrupted = True
     trainer.save()
+    evals.wait()
     interrupted = interrupted or out.stop.requested
     return TrainResult(trainer.step, time.perf_counter() - t0, trainer.run_dir, interrupted, start_step)
 

@@ -13,7 +13,7 @@ whose pose lies in another room. On a map of one room no run can leave it.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
@@ -168,8 +168,23 @@ def q_policy(q: torch.nn.Module) -> Policy:
     return act
 
 
+def numpy_policy(weights: Sequence[tuple[np.ndarray, np.ndarray]]) -> Policy:
+    """The greedy policy of a numpy copy of the weights (training/acting.py's forward pass): what
+    the pipelined loop's evaluation process drives (training/eval_worker.py), without torch."""
+    from training.acting import numpy_q
+
+    def act(pipeline: ObservationPipeline) -> int:
+        return int(np.argmax(numpy_q(weights, pipeline.state)))
+    return act
+
+
 def evaluate_greedy(q: torch.nn.Module, config, episodes: int, steps: int) -> list[dict[str, float]]:
-    """The greedy policy with and without the shield on the first held-out maps, one per family in turn."""
+    """The torch network's greedy policy: evaluate_policy."""
+    return evaluate_policy(q_policy(q), config, episodes, steps)
+
+
+def evaluate_policy(policy: Policy, config, episodes: int, steps: int) -> list[dict[str, float]]:
+    """A greedy policy with and without the shield on the first held-out maps, one per family in turn."""
     env = ExplorationEnv(EnvConfig(families=config.families, map_seeds=HELDOUT_SEEDS,
                                    max_episode_steps=steps))
     pipeline = ObservationPipeline(config.memory_frames, config.controller_config(), env.config.world.ir.max_range,
@@ -179,7 +194,7 @@ def evaluate_greedy(q: torch.nn.Module, config, episodes: int, steps: int) -> li
         for k in range(episodes):
             family = config.families[k % len(config.families)]
             for use_shield in (False, True):
-                result = run_episode(env, pipeline, q_policy(q), seed=k, map_seed=HELDOUT_SEEDS[k],
+                result = run_episode(env, pipeline, policy, seed=k, map_seed=HELDOUT_SEEDS[k],
                                      family=family, steps=steps, use_shield=use_shield,
                                      commit_turns=config.turn_commitment)
                 rows.append({"family": family, "map_seed": HELDOUT_SEEDS[k], "shield": use_shield,
@@ -187,4 +202,3 @@ def evaluate_greedy(q: torch.nn.Module, config, episodes: int, steps: int) -> li
     finally:
         env.close()
     return rows
-

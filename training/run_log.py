@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import os
 import signal
 import threading
@@ -35,6 +36,21 @@ class TrainResult:
     def rate(self) -> float:
         """Steps per second of this call (a resume's earlier steps are not in `seconds`)."""
         return (self.steps - self.started_at) / max(self.seconds, 1e-9)
+
+
+def append_eval_rows(path: Path, step: int, rows: list[dict[str, Any]]) -> None:
+    """An evaluation's rows, each with its step, at the end of eval.csv (its header first if new),
+    in one write."""
+    if not rows:
+        return
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=("step", *rows[0].keys()))
+    if not path.exists():
+        writer.writeheader()
+    for row in rows:
+        writer.writerow({"step": step, **row})
+    with open(path, "a", newline="") as fh:
+        fh.write(text.getvalue())
 
 
 def truncate_log(path: Path, step: int) -> int:

@@ -43,6 +43,7 @@ from training.run_log import (
     PROGRESS_FIELDS,
     LoopOutputs,
     TrainResult,
+    append_eval_rows,
     loop_session,
     progress_postfix,
     truncate_log,
@@ -247,14 +248,7 @@ class Trainer:
 
     def evaluate(self) -> None:
         rows = evaluate_greedy(self.q, self.config, episodes=self.config.eval_episodes, steps=self.config.eval_steps)
-        path = self.run_dir / "eval.csv"
-        new = not path.exists()
-        with open(path, "a", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=("step", *rows[0].keys()))
-            if new:
-                writer.writeheader()
-            for row in rows:
-                writer.writerow({"step": self.step, **row})
+        append_eval_rows(self.run_dir / "eval.csv", self.step, rows)
 
 
 def _env0(info: dict, *keys: str) -> dict[str, np.ndarray]:

@@ -12,7 +12,9 @@ Its figures are those the learner would log at that step: the same weights, the 
 policy (the numpy forward pass the actor uses, training/acting.py), maps and seeds. One runs at a
 time: the next waits for the last. At the run's end, a Ctrl-C or a SIGTERM, the loop waits for
 the one running, up to `JOIN_S`, so that eval.csv has every row; past that it is stopped, and
-the step it lacks is said in one line.
+the step it lacks is said in one line. A forked process holds copies of the learner's open
+files, its pipe to the actor among them: if the learner is killed outright, the actor sees the
+pipe close only when the evaluation running (seconds, on the freed cores) has ended too.
 """
 
 from __future__ import annotations

@@ -28,6 +28,7 @@ from hil_sim.world.env import EnvConfig, ExplorationEnv
 from hil_sim.world.maps import HELDOUT_SEEDS
 from hil_sim.world.odometry import OdomDriftConfig
 from hil_sim.world.paths import PATH_MARGIN_M, FreeSpace, Rooms
+from training.acting import numpy_q
 from training.pipeline import ObservationPipeline
 
 if TYPE_CHECKING:   # torch only for training's greedy evaluation: `mmqn eval` runs ONNX models without it
@@ -171,8 +172,6 @@ def q_policy(q: torch.nn.Module) -> Policy:
 def numpy_policy(weights: Sequence[tuple[np.ndarray, np.ndarray]]) -> Policy:
     """The greedy policy of a numpy copy of the weights (training/acting.py's forward pass): what
     the pipelined loop's evaluation process drives (training/eval_worker.py), without torch."""
-    from training.acting import numpy_q
-
     def act(pipeline: ObservationPipeline) -> int:
         return int(np.argmax(numpy_q(weights, pipeline.state)))
     return act

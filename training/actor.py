@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import multiprocessing
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, TextIO
@@ -42,7 +41,7 @@ from training.acting import Acting, env_config, numpy_q
 from training.checkpoint import restore_rng, rng_state
 from training.config import TrainConfig
 from training.eval_worker import BackgroundEval
-from training.run_log import TrainResult, loop_session, progress_postfix, worker_signals
+from training.run_log import TrainResult, loop_session, progress_postfix, worker_context, worker_signals
 
 if TYPE_CHECKING:
     import csv
@@ -130,9 +129,7 @@ class ActorProcess:
     """The learner's end of the actor: start, send a chunk, wait for it, close."""
 
     def __init__(self, config: TrainConfig, step: int, saved_rng: dict | None) -> None:
-        # fork, as gymnasium's AsyncVectorEnv does for the sync loop: no re-import of the caller's
-        # __main__ (a script without a main guard works), and the child never calls torch
-        context = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        context = worker_context()   # the child never calls torch
         sizes = layer_sizes(config)
         # The weights go through shared memory, not the pipe: pickling 1.3 MB a chunk cost 6 ms.
         # The learner writes them only between a chunk's end and the next one's start.

@@ -28,7 +28,7 @@ import numpy as np
 
 from training.config import TrainConfig
 from training.evaluate import evaluate_policy, numpy_policy
-from training.run_log import append_eval_rows, worker_signals
+from training.run_log import append_eval_rows, worker_context, worker_signals
 
 EVAL_NICE = 10   # CFS gives a nice-10 process about a tenth of a nice-0 one's share of a busy core
 JOIN_S = 300.0   # the most the loop waits at its end for an evaluation still running
@@ -50,8 +50,7 @@ class BackgroundEval:
         self._config_json = config.to_json()
         self._path = path
         self._say = say
-        self._context = multiprocessing.get_context(
-            "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        self._context = worker_context()
         self._running: tuple[int, multiprocessing.process.BaseProcess] | None = None
 
     def start(self, step: int, weights: list[tuple[np.ndarray, np.ndarray]]) -> None:

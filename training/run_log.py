@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import multiprocessing
 import os
 import signal
 import threading
@@ -36,6 +37,13 @@ class TrainResult:
     def rate(self) -> float:
         """Steps per second of this call (a resume's earlier steps are not in `seconds`)."""
         return (self.steps - self.started_at) / max(self.seconds, 1e-9)
+
+
+def worker_context() -> multiprocessing.context.BaseContext:
+    """How a loop starts its processes (the actor, the evaluation): fork where there is one, as
+    gymnasium's AsyncVectorEnv does for the sync loop (no re-import of the caller's __main__, so a
+    script without a main guard works), spawn elsewhere."""
+    return multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
 
 
 def append_eval_rows(path: Path, step: int, rows: list[dict[str, Any]]) -> None:

@@ -25,7 +25,7 @@ from tests.process_helpers import alive, children, group_gone
 from training.acting import numpy_q
 from training.config import TrainConfig, TrainConfigError
 from training.device import DeviceChoice, cuda_unavailable_reason, resolve
-from training.dqn import QNetwork
+from training.dqn import QNetwork, adam_step
 from training.export import load_run
 from training.train import train
 
@@ -327,3 +327,35 @@ def test_an_evaluation_that_hangs_or_fails_is_said_and_training_goes_on(tmp_path
     assert not (tmp_path / "eval.csv").exists()
     evals.wait()   # nothing running: nothing said
     assert len(lines) == 1
+
+
+def _adam_stepped(fused_calls: bool, steps: int) -> tuple[QNetwork, torch.optim.Adam]:
+    torch.manual_seed(11)
+    net = QNetwork(12, (10, 6))
+    optimizer = torch.optim.Adam(net.parameters(), lr=3e-3, fused=True, weight_decay=0.01)
+    x = torch.randn(32, 12)
+    for k in range(steps):
+        optimizer.zero_grad(set_to_none=True)
+        (net(x) ** 2).mean().mul(1 + 10 * (k % 2)).backward()
+        if fused_calls:
+            adam_step(optimizer)
+        else:
+            optimizer.step()
+    return net, optimizer
+
+
+def test_adam_step_is_the_optimizers_step_bit_for_bit():
+    (a, oa), (b, ob) = _adam_stepped(False, 5), _adam_stepped(True, 5)
+    for p, q in zip(a.parameters(), b.parameters(), strict=True):
+        assert torch.equal(p, q)
+        for name in ("exp_avg", "exp_avg_sq", "step"):
+            assert torch.equal(oa.state[p][name], ob.state[q][name])
+
+
+def test_adam_step_leaves_other_optimizers_to_their_own_step():
+    net = QNetwork(6, (5,))
+    optimizer = torch.optim.SGD(net.parameters(), lr=0.1)
+    (net(torch.ones(2, 6)) ** 2).sum().backward()
+    before = [p.detach().clone() for p in net.parameters()]
+    adam_step(optimizer)
+    assert all(not torch.equal(p, q) for p, q in zip(net.parameters(), before, strict=True))

@@ -83,10 +83,43 @@ def best_next_values(target: QNetwork, next_states: np.ndarray, device: torch.de
 
 def clip_gradients(parameters: list[nn.Parameter], max_norm: float) -> None:
     """torch's clip_grad_norm_, bit for bit, without its pass over every gradient when the scale
-    would be 1 (most updates): the clip coefficient max_norm / (norm + 1e-6) is clamped at 1."""
-    norm = nn.utils.get_total_norm([p.grad for p in parameters if p.grad is not None])
+    would be 1 (most updates): the clip coefficient max_norm / (norm + 1e-6) is clamped at 1.
+    The norm is get_total_norm's two calls for gradients on one device and of one dtype (the
+    network's), without its grouping by device and dtype (a third of its time at batch 32)."""
+    grads = [p.grad for p in parameters if p.grad is not None]
+    if grads and all(g.device == grads[0].device and g.dtype == grads[0].dtype for g in grads):
+        norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
+    else:
+        norm = nn.utils.get_total_norm(grads)
     if max_norm / (float(norm) + 1e-6) < 1.0:
         nn.utils.clip_grads_with_norm_(parameters, max_norm, norm)
+
+
+def adam_step(optimizer: torch.optim.Optimizer) -> None:
+    """optimizer.step(), bit for bit, for the learner's own Adam(fused=True): one parameter group
+    whose state every parameter has (after the first step) and whose gradients are all there, on
+    one device, of one dtype. Then it makes the two calls torch's fused Adam makes, without the
+    Optimizer wrapper's per-step bookkeeping (hooks, profiler records, grouping by device), about
+    100 us of an update of about 2.3 ms at batch 32 on this 2-core machine. Anything else, the
+    first step included, goes through optimizer.step()."""
+    group = optimizer.param_groups[0] if len(optimizer.param_groups) == 1 else {}
+    params = group.get("params", [])
+    states = [optimizer.state.get(p) for p in params]
+    plain = (isinstance(optimizer, torch.optim.Adam) and group.get("fused") and not group["amsgrad"]
+             and not group["maximize"] and not group["capturable"] and not group["differentiable"]
+             and not group.get("decoupled_weight_decay", False) and isinstance(group["lr"], float))
+    if not plain or not params or any(s is None or "step" not in s for s in states) or any(
+            p.grad is None or p.grad.device != params[0].device or p.grad.dtype != params[0].dtype for p in params):
+        optimizer.step()
+        return
+    steps = [s["step"] for s in states]   # type: ignore[index]
+    beta1, beta2 = group["betas"]
+    torch._foreach_add_(steps, 1)
+    torch._fused_adam_(params, [p.grad for p in params], [s["exp_avg"] for s in states],   # type: ignore[index]
+                       [s["exp_avg_sq"] for s in states], [], steps,   # type: ignore[index]
+                       amsgrad=False, lr=group["lr"], beta1=float(beta1), beta2=float(beta2),
+                       weight_decay=group["weight_decay"], eps=group["eps"], maximize=False,
+                       grad_scale=None, found_inf=None)
 
 
 def dqn_update(q: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, batch: Batch, gamma: float,
@@ -96,7 +129,7 @@ def dqn_update(q: QNetwork, target: QNetwork, optimizer: torch.optim.Optimizer, 
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     clip_gradients(list(q.parameters()), grad_clip)
-    optimizer.step()
+    adam_step(optimizer)
     return float(loss.detach())
 
 

@@ -33,7 +33,6 @@ from training.config import LoopMode, TrainConfig
 from training.device import Device
 from training.dqn import (
     QNetwork,
-    best_next_values,
     dqn_update,
     load_optimizer_state_arrays,
     optimizer_state_arrays,
@@ -49,6 +48,7 @@ from training.run_log import (
     truncate_log,
     worker_signals,
 )
+from training.target_cache import TargetCache
 
 __all__ = ["TrainResult", "Trainer", "env_config", "progress_postfix", "train", "truncate_log"]
 
@@ -84,6 +84,7 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.learning_rate, fused=True)
         self.replay = FrameReplay(config.replay_size, config.memory_frames, self.controller.perception.columns,
                                   0 if place is None else place.width)
+        self.target_cache = TargetCache(config.replay_size)   # the pipelined loop's (updates())
         self.rng = np.random.default_rng(config.seed)
         self.step = 0
         self.episode = 0
@@ -114,6 +115,7 @@ class Trainer:
                              f"(hash {saved.hash[:12]}, this run {self.config.hash[:12]})")
         self.q.load_state_dict({k: torch.from_numpy(v) for k, v in under_prefix(weights, "q.").items()})
         self.target.load_state_dict({k: torch.from_numpy(v) for k, v in under_prefix(weights, "target.").items()})
+        self.target_cache.clear()
         load_optimizer_state_arrays(self.optimizer, optimizer, self.device.torch)
         self.replay.set_state(replay)
         self.rng = restore_rng(state["rng"])
@@ -141,11 +143,13 @@ class Trainer:
     def updates(self, m: int) -> float:
         """m DQN updates, their batches drawn at once from the replay and their target values
         computed in one pass: what the pipelined loop makes between two target copies, while
-        neither the replay nor the target network changes. The last loss."""
+        neither the replay nor the target network changes; the target values of next states
+        already valued since the last copy are read back (training/target_cache.py). The last loss."""
         cfg = self.config
         size = cfg.batch_size
-        drawn = self.replay.sample(size * m, self.rng, cfg.n_step, cfg.gamma)
-        best = None if cfg.double_dqn else best_next_values(self.target, drawn.next_states, self.device.torch)
+        drawn, keys = self.replay.sample_keyed(size * m, self.rng, cfg.n_step, cfg.gamma)
+        best = None if cfg.double_dqn else self.target_cache.best_next(self.target, drawn.next_states, keys,
+                                                                      self.device.torch)
         loss = math.nan
         for k in range(m):
             part = slice(k * size, (k + 1) * size)
@@ -160,6 +164,7 @@ class Trainer:
 
     def sync_target(self) -> None:
         self.target.load_state_dict(self.q.state_dict())
+        self.target_cache.clear()
 
     def after_step(self) -> None:
         """The step count moved on: the target network's hard copy every target_update_every steps."""

@@ -30,6 +30,15 @@ class Batch(NamedTuple):
     discounts: np.ndarray | None = None
 
 
+class StateKeys(NamedTuple):
+    """What a sampled state is made of, beside the state: its newest frame's global index and the
+    oldest frame its stack reads (FrameReplay._first). Frames are never rewritten while they can be
+    sampled, so two states with equal keys are equal, now or later in the run: what lets a learner
+    keep a value computed from a state (training/target_cache.py) until its network changes."""
+    newest: np.ndarray  # [batch] int64: the newest frame's global index
+    first: np.ndarray   # [batch] int64
+
+
 class FrameReplay:
     """A ring of frames with the transition that left each one.
 
@@ -98,20 +107,30 @@ class FrameReplay:
         same_episode = self.episode_start[nxt % self.capacity] == self.episode_start[g % self.capacity]
         return (nxt < self.next_index) & same_episode
 
+    def _first(self, g: np.ndarray) -> np.ndarray:
+        """The oldest frame state g's stack reads: its episode's first frame, the replay's oldest
+        frame, or g - (n - 1), whichever is latest."""
+        oldest = max(0, self.next_index - self.capacity)
+        return np.maximum(np.maximum(self.episode_start[g % self.capacity], oldest), g - (self.frames_per_state - 1))
+
     def _states(self, g: np.ndarray) -> np.ndarray:
         n = self.frames_per_state
-        oldest = max(0, self.next_index - self.capacity)
-        first = np.maximum(self.episode_start[g % self.capacity], oldest)
         idx = g[:, None] - (n - 1) + np.arange(n)[None, :]
-        idx = np.maximum(idx, first[:, None])
+        idx = np.maximum(idx, self._first(g)[:, None])
         stacks = self.frames[idx % self.capacity].reshape(len(g), n * self.columns)
         if self.extra_width == 0:
             return stacks
         return np.concatenate([stacks, self.extras[g % self.capacity]], axis=1)
 
     def sample(self, batch_size: int, rng: np.random.Generator, n_step: int = 1, gamma: float | None = None) -> Batch:
-        """Uniform transitions. With n_step > 1 each reward is the discounted sum of up to n
-        rewards (cut short at a terminal or at the end of the recorded episode), the next
+        """Uniform transitions; see sample_keyed, whose batch this is."""
+        return self.sample_keyed(batch_size, rng, n_step, gamma)[0]
+
+    def sample_keyed(self, batch_size: int, rng: np.random.Generator, n_step: int = 1,
+                     gamma: float | None = None) -> tuple[Batch, StateKeys]:
+        """Uniform transitions, and the key of each next state (StateKeys). With n_step > 1 each
+        reward is the discounted sum of up to n rewards (cut short at a terminal or at the end of
+        the recorded episode), the next
         state is the one it reached, and `discounts` holds gamma^k for the k steps taken (0
         after a terminal): the multi-step target of Rainbow (Hessel et al. 2018), uncorrected
         for the behaviour policy like theirs. The draws from rng are the same for any n."""
@@ -129,8 +148,10 @@ class FrameReplay:
             bad = ~self._valid(g)
         slots = g % self.capacity
         if n_step == 1:
-            return Batch(self._states(g), self.actions[slots].copy(), self.rewards[slots].copy(),
-                         self._states(g + 1), self.terminated[slots].astype(np.float32))
+            nxt = g + 1
+            return (Batch(self._states(g), self.actions[slots].copy(), self.rewards[slots].copy(),
+                          self._states(nxt), self.terminated[slots].astype(np.float32)),
+                    StateKeys(nxt, self._first(nxt)))
         assert gamma is not None   # checked above for n_step > 1
         returns = self.rewards[slots].astype(np.float64)
         done = self.terminated[slots].copy()
@@ -145,8 +166,10 @@ class FrameReplay:
             done[ok] = self.terminated[s[ok]]
             alive = ok & ~done
         discounts = np.where(done, 0.0, np.power(gamma, steps)).astype(np.float32)
-        return Batch(self._states(g), self.actions[slots].copy(), returns.astype(np.float32),
-                     self._states(g + steps), done.astype(np.float32), discounts)
+        nxt = g + steps
+        return (Batch(self._states(g), self.actions[slots].copy(), returns.astype(np.float32),
+                      self._states(nxt), done.astype(np.float32), discounts),
+                StateKeys(nxt, self._first(nxt)))
 
     # -- checkpointing: plain arrays, loaded with allow_pickle=False --------------------
 

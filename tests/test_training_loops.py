@@ -25,7 +25,7 @@ from tests.process_helpers import alive, children, group_gone
 from training.acting import numpy_q
 from training.config import TrainConfig, TrainConfigError
 from training.device import DeviceChoice, cuda_unavailable_reason, resolve
-from training.dqn import QNetwork, adam_step
+from training.dqn import QNetwork, adam_step, flushing_denormals
 from training.export import load_run
 from training.train import train
 
@@ -359,3 +359,12 @@ def test_adam_step_leaves_other_optimizers_to_their_own_step():
     before = [p.detach().clone() for p in net.parameters()]
     adam_step(optimizer)
     assert all(not torch.equal(p, q) for p, q in zip(net.parameters(), before, strict=True))
+
+
+def test_denormals_are_flushed_inside_the_updates_only():
+    tiny = torch.tensor([1e-39, 1.0], dtype=torch.float32)   # 1e-39: below float32's smallest normal
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU has no flush-to-zero mode torch can set")
+    with flushing_denormals():
+        assert (tiny * 1.0).tolist() == [0.0, 1.0]
+    assert (tiny * 1.0)[0].item() == pytest.approx(1e-39, rel=1e-3)

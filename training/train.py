@@ -34,6 +34,7 @@ from training.device import Device
 from training.dqn import (
     QNetwork,
     dqn_update,
+    flushing_denormals,
     load_optimizer_state_arrays,
     optimizer_state_arrays,
 )
@@ -137,8 +138,9 @@ class Trainer:
         """One DQN update on a batch drawn from the replay; the loss."""
         cfg = self.config
         batch = self.replay.sample(cfg.batch_size, self.rng, cfg.n_step, cfg.gamma)
-        return dqn_update(self.q, self.target, self.optimizer, batch, cfg.gamma, cfg.huber_delta,
-                          cfg.grad_clip, cfg.double_dqn, self.device.torch)
+        with flushing_denormals():
+            return dqn_update(self.q, self.target, self.optimizer, batch, cfg.gamma, cfg.huber_delta,
+                              cfg.grad_clip, cfg.double_dqn, self.device.torch)
 
     def updates(self, m: int) -> float:
         """m DQN updates, their batches drawn at once from the replay and their target values
@@ -148,14 +150,16 @@ class Trainer:
         cfg = self.config
         size = cfg.batch_size
         drawn, keys = self.replay.sample_keyed(size * m, self.rng, cfg.n_step, cfg.gamma)
-        best = None if cfg.double_dqn else self.target_cache.best_next(self.target, drawn.next_states, keys,
-                                                                      self.device.torch)
         loss = math.nan
-        for k in range(m):
-            part = slice(k * size, (k + 1) * size)
-            batch = Batch(*(None if a is None else a[part] for a in drawn))
-            loss = dqn_update(self.q, self.target, self.optimizer, batch, cfg.gamma, cfg.huber_delta, cfg.grad_clip,
-                              cfg.double_dqn, self.device.torch, None if best is None else best[part])
+        with flushing_denormals():
+            best = None if cfg.double_dqn else self.target_cache.best_next(self.target, drawn.next_states, keys,
+                                                                          self.device.torch)
+            for k in range(m):
+                part = slice(k * size, (k + 1) * size)
+                batch = Batch(*(None if a is None else a[part] for a in drawn))
+                given = None if best is None else best[part]
+                loss = dqn_update(self.q, self.target, self.optimizer, batch, cfg.gamma, cfg.huber_delta,
+                                  cfg.grad_clip, cfg.double_dqn, self.device.torch, given)
         return loss
 
     def weights(self) -> list[tuple[np.ndarray, np.ndarray]]:

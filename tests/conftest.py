@@ -61,7 +61,7 @@ HOST_ONLY_MODULES = {
     "test_baselines": "training", "test_sweep_eval": "training", "test_training": "torch", "test_world": "pybullet",
     "test_training_place": "torch, hil_sim", "test_training_loops": "torch, hil_sim",
     "test_sweep_ray": "ray, torch",
-    "test_sweep_coverage": "torch, hil_sim",
+    "test_sweep_coverage": "torch, hil_sim", "test_target_cache": "torch",
 }
 HOST_ONLY_TESTS = {
     "test_policy.py::test_parity_with_torch_sequential": "torch",

@@ -131,3 +131,33 @@ def test_n_step_refuses_bad_arguments(n_step, gamma):
     _episode(replay, [1.0, 2.0], terminal=True, start=0.0)
     with pytest.raises(ValueError, match="n_step|gamma"):
         replay.sample(4, np.random.default_rng(0), n_step=n_step, gamma=gamma)
+
+
+def grow_randomly(replay: FrameReplay, rng: np.random.Generator, steps: int, columns: int = 4) -> None:
+    """Random frames in short random episodes (stacks cut at episode starts); also tests/test_target_cache.py's."""
+    for _ in range(steps):
+        if replay._episode_first < 0 or rng.random() < 0.15:
+            replay.start_episode(rng.random(columns, dtype=np.float32))
+        else:
+            replay.add(int(rng.integers(3)), float(rng.random()), rng.random(columns, dtype=np.float32),
+                       terminated=bool(rng.random() < 0.05))
+
+
+@pytest.mark.parametrize("n_step", [1, 3])
+def test_equal_keys_are_equal_states_while_the_ring_turns(n_step):
+    replay, rng = FrameReplay(40, 3, 4), np.random.default_rng(0)
+    grow_randomly(replay, rng, 60)
+    seen: dict[tuple[int, int], np.ndarray] = {}
+    cut = 0
+    for _ in range(30):   # the ring turns over several times: slots rewritten, stacks cut by the oldest frame
+        batch, keys = replay.sample_keyed(64, rng, n_step, 0.9)
+        np.testing.assert_array_equal(batch.next_states, replay._states(keys.newest))
+        for i, first, state in zip(keys.newest, keys.first, batch.next_states, strict=True):
+            key = (int(i), int(first))
+            if key in seen:
+                np.testing.assert_array_equal(seen[key], state)
+            seen[key] = state
+            cut += first > i - 2 and first == max(0, replay.next_index - replay.capacity)
+        grow_randomly(replay, rng, 7)
+    assert cut > 0, "the test must see stacks cut by the replay's oldest frame"
+    assert len({i for i, _ in seen}) < len(seen), "the test must see one frame under two keys"

@@ -1,54 +1,22 @@
-"""The target values kept between target copies (training/target_cache.py) and the replay's state
-keys they rest on."""
+"""The target values kept between target copies (training/target_cache.py); the replay's state
+keys they rest on are tested in tests/test_replay.py."""
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 
 from controller.learning.replay import FrameReplay
+from tests.test_replay import grow_randomly
 from training.dqn import QNetwork, best_next_values
 from training.target_cache import TargetCache
-
-COLUMNS = 4
-
-
-def _grow(replay: FrameReplay, rng: np.random.Generator, steps: int) -> None:
-    """Random frames in episodes of 1-9 steps (so stacks are cut at episode starts)."""
-    for _ in range(steps):
-        if replay._episode_first < 0 or rng.random() < 0.15:
-            replay.start_episode(rng.random(COLUMNS, dtype=np.float32))
-        else:
-            replay.add(int(rng.integers(3)), float(rng.random()), rng.random(COLUMNS, dtype=np.float32),
-                       terminated=bool(rng.random() < 0.05))
-
-
-@pytest.mark.parametrize("n_step", [1, 3])
-def test_equal_keys_are_equal_states_while_the_ring_turns(n_step):
-    replay, rng = FrameReplay(40, 3, COLUMNS), np.random.default_rng(0)
-    _grow(replay, rng, 60)
-    seen: dict[tuple[int, int], np.ndarray] = {}
-    cut = 0
-    for _ in range(30):   # the ring turns over several times: slots rewritten, stacks cut by the oldest frame
-        batch, keys = replay.sample_keyed(64, rng, n_step, 0.9)
-        np.testing.assert_array_equal(batch.next_states, replay._states(keys.newest))
-        for i, first, state in zip(keys.newest, keys.first, batch.next_states, strict=True):
-            key = (int(i), int(first))
-            if key in seen:
-                np.testing.assert_array_equal(seen[key], state)
-            seen[key] = state
-            cut += first > i - 2 and first == max(0, replay.next_index - replay.capacity)
-        _grow(replay, rng, 7)
-    assert cut > 0, "the test must see stacks cut by the replay's oldest frame"
-    assert len({i for i, _ in seen}) < len(seen), "the test must see one frame under two keys"
 
 
 def test_the_cache_gives_the_target_networks_values_and_computes_each_state_once():
     torch.manual_seed(3)
-    target = QNetwork(3 * COLUMNS, (16,))
-    replay, rng = FrameReplay(50, 3, COLUMNS), np.random.default_rng(1)
-    _grow(replay, rng, 80)
+    target = QNetwork(3 * 4, (16,))
+    replay, rng = FrameReplay(50, 3, 4), np.random.default_rng(1)
+    grow_randomly(replay, rng, 80)
     cache = TargetCache(replay.capacity)
     for round_ in range(12):
         batch, keys = replay.sample_keyed(96, rng)
@@ -64,7 +32,7 @@ def test_the_cache_gives_the_target_networks_values_and_computes_each_state_once
             cache.clear()
             cache.best_next(target, batch.next_states, keys)
             assert cache.computed == again + len(np.unique(keys.newest)), "clear() forgets every value"
-        _grow(replay, rng, 9)
+        grow_randomly(replay, rng, 9)
     assert cache.read > cache.computed   # 96 draws a round from at most 49 transitions
 
 

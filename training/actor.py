@@ -8,7 +8,7 @@ with a numpy forward pass), while the learner makes that chunk's updates on the 
 stood before the chunk. Then the chunk's transitions join the replay, the learner's new weights
 go out with the next chunk, and so on. Neither waits for the other within a chunk.
 
-What changes against the sync loop, and what does not (docs/training.md, Speed):
+What changes against the sync loop, and what does not (docs/training.md, Throughput):
 
 - unchanged: one update per `train_every` env steps from `learning_starts` on (the update
   ratio), the target network's hard copy every `target_update_every` steps, the ε schedule by env

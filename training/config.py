@@ -64,7 +64,7 @@ class TrainConfig:
     visit_reward: float = 0.0
     odom_drift: float = 1.0
     grad_clip: float = 10.0
-    # The loop (docs/training.md, Speed): "sync" or "pipelined"; a pipelined actor runs
+    # The loop (docs/training.md, Throughput): "sync" or "pipelined"; a pipelined actor runs
     # pipeline_chunk steps with the weights it was sent while the learner makes those steps' updates.
     loop: str = "sync"
     pipeline_chunk: int = 50

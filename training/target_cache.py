@@ -3,7 +3,7 @@
 A DQN target needs max_a' Q_target(s', a') for every sampled next state s'. The target network
 is a copy that changes once in target_update_every steps (1,000), while the learner draws 32
 transitions an update from a replay of 10,000: each state is drawn about 3 times between two
-copies, and the target pass was about 13% of an update (docs/training.md, Speed). The pipelined
+copies, and the target pass was about 13% of an update (docs/training.md, Throughput). The pipelined
 loop (training/actor.py) draws a chunk's batches at once; `TargetCache` computes the value of
 each next state of the chunk it has not already computed since the last copy, in one pass, and
 reads the others back.

@@ -81,7 +81,7 @@ class Trainer:
         self.target = QNetwork(width, config.hidden).to(self.device.torch)
         self.target.load_state_dict(self.q.state_dict())
         # fused: one pass over the parameters per step instead of one per operation; it was
-        # 40% of an update at batch 32 on this 2-core machine (docs/training.md, Speed)
+        # 40% of an update at batch 32 on this 2-core machine (docs/training.md, Throughput)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.learning_rate, fused=True)
         self.replay = FrameReplay(config.replay_size, config.memory_frames, self.controller.perception.columns,
                                   0 if place is None else place.width)

@@ -32,6 +32,7 @@ import numpy as np
 import pytest
 
 import controller.checkpoint.store as store_module
+from controller.checkpoint.format import checkpoint_name
 from controller.checkpoint.store import (
     CheckpointError,
     CheckpointStore,
@@ -235,4 +236,10 @@ def test_sigkill_while_writing_never_loses_the_last_saved_checkpoint(tmp_path: P
     print(f"{KILLS} kills in {elapsed:.1f} s; newest save to return: {last_saved}; {loaded_after_kill} loads checked; "
           f"{mid_write} kills left a temporary directory; {unannounced} loaded a save killed before it reported")
     assert loaded_after_kill >= KILLS - 5 and last_saved >= KILLS // 2   # the kills did fall among saves
-    assert len(list(directory.glob("ckpt-*"))) <= store.keep + 1   # pruning keeps up across kills
+    # Pruning keeps up across kills. A kill between a save's commit and its pruning leaves one
+    # checkpoint too many, and on a busy machine the last kills can each land there (5 left for a
+    # keep of 3 was seen); the next save that completes prunes every one of them.
+    sequence = max(store.sequences()) + 1
+    assert store.save(*content(sequence)).name == checkpoint_name(sequence)
+    assert len(list(directory.glob("ckpt-*"))) == store.keep
+    assert not [p.name for p in directory.iterdir() if p.name.startswith(".tmp-")]

@@ -113,10 +113,11 @@ class FrameReplay:
         oldest = max(0, self.next_index - self.capacity)
         return np.maximum(np.maximum(self.episode_start[g % self.capacity], oldest), g - (self.frames_per_state - 1))
 
-    def _states(self, g: np.ndarray) -> np.ndarray:
+    def _states(self, g: np.ndarray, first: np.ndarray | None = None) -> np.ndarray:
+        """The states of frames g; `first`: their _first(g), where the caller has it already."""
         n = self.frames_per_state
         idx = g[:, None] - (n - 1) + np.arange(n)[None, :]
-        idx = np.maximum(idx, self._first(g)[:, None])
+        idx = np.maximum(idx, (self._first(g) if first is None else first)[:, None])
         stacks = self.frames[idx % self.capacity].reshape(len(g), n * self.columns)
         if self.extra_width == 0:
             return stacks
@@ -149,9 +150,10 @@ class FrameReplay:
         slots = g % self.capacity
         if n_step == 1:
             nxt = g + 1
+            first = self._first(nxt)
             return (Batch(self._states(g), self.actions[slots].copy(), self.rewards[slots].copy(),
-                          self._states(nxt), self.terminated[slots].astype(np.float32)),
-                    StateKeys(nxt, self._first(nxt)))
+                          self._states(nxt, first), self.terminated[slots].astype(np.float32)),
+                    StateKeys(nxt, first))
         assert gamma is not None   # checked above for n_step > 1
         returns = self.rewards[slots].astype(np.float64)
         done = self.terminated[slots].copy()
@@ -167,9 +169,10 @@ class FrameReplay:
             alive = ok & ~done
         discounts = np.where(done, 0.0, np.power(gamma, steps)).astype(np.float32)
         nxt = g + steps
+        first = self._first(nxt)
         return (Batch(self._states(g), self.actions[slots].copy(), returns.astype(np.float32),
-                      self._states(nxt), done.astype(np.float32), discounts),
-                StateKeys(nxt, self._first(nxt)))
+                      self._states(nxt, first), done.astype(np.float32), discounts),
+                StateKeys(nxt, first))
 
     # -- checkpointing: plain arrays, loaded with allow_pickle=False --------------------
 

@@ -32,6 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--first-map-seed", type=int, default=None,
                         help="the first held-out map seed (default 10000, the evaluation's); choose models on "
                              "others, e.g. 10040 (validation maps: neither the evaluation's nor the tests')")
+    parser.add_argument("--map-start", action="store_true",
+                        help="start each episode at its map's own start (where the HIL stand-in starts the robot) "
+                             "instead of a random free pose: with --families rooms --steps 900, the HIL "
+                             "exploration test's case (left the start room within 180 s)")
     parser.add_argument("--no-baselines", action="store_true",
                         help="only the models given (no random, hand rules or ceiling: no ratios)")
 
@@ -64,7 +68,7 @@ def main(args: argparse.Namespace) -> int:
 
         for path in args.sb3:
             candidates += [sb3_candidate(path, args.sb3_memory), sb3_candidate(path, args.sb3_memory, False)]
-    rows = evaluate(candidates, args.episodes, args.steps, families, map_seeds=map_seeds)
+    rows = evaluate(candidates, args.episodes, args.steps, families, map_seeds=map_seeds, map_start=args.map_start)
     print_table(rows)
     if args.out:
         write_atomic(args.out, json.dumps(rows, indent=1) + "\n")
@@ -117,6 +121,9 @@ def _families(given: list[str] | None) -> tuple[str, ...]:
 
 def long_run_main(args: argparse.Namespace) -> int:
     """`mmqn eval --long-run MODEL`: training/long_run.py on each family's first held-out maps."""
+    if args.map_start:
+        raise UserInputError("--map-start with --long-run: expected one or the other (the long run starts from a "
+                             "seeded random pose on each map)")
     if len(args.models) != 1 or args.sb3:
         raise UserInputError(f"--long-run with models {[str(m) for m in args.models]}"
                              f"{' and --sb3' if args.sb3 else ''}: expected exactly one ONNX model")

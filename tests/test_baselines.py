@@ -170,6 +170,28 @@ def test_an_episode_reports_coverage_at_times_rooms_and_leaving_the_start_room(m
         env.close()
 
 
+@pytest.mark.parametrize("map_start", [True, False])
+def test_eval_starts_at_each_maps_own_start_or_at_random(monkeypatch, map_start):
+    """`mmqn eval --map-start` (the HIL case): every episode starts at its map's own start pose;
+    without it, at a random free pose."""
+    import training.eval_policies as ep
+
+    starts = []
+
+    def spy(env, *args, **kwargs):
+        result = real(env, *args, **kwargs)
+        starts.append((np.asarray(env.trajectory[0][:2]), np.asarray(env.grid.start[:2])))
+        return result
+
+    real = ep.run_episode
+    monkeypatch.setattr(ep, "run_episode", spy)
+    ep.evaluate([ep.random_candidate(0)], 2, 3, ("rooms", "paper"), map_seeds=range(10040, 10042),
+                map_start=map_start)
+    assert len(starts) == 4     # two episodes, shield on and off
+    at_start = [bool(np.allclose(pose, start, atol=0.02)) for pose, start in starts]
+    assert all(at_start) if map_start else not any(at_start), starts
+
+
 def test_the_table_gains_ratio_columns_to_the_best_hand_rule_and_the_ceiling(capsys):
     from mmqn_cli.eval import print_table
     from training.eval_policies import summarise, with_ratios

@@ -109,6 +109,7 @@ DAMAGED = [
     ("eval {truncated_model} --episodes 1 --steps 5", "{truncated_model}: file format"),
     ("eval {garbled_model} --episodes 1 --steps 5", "{garbled_model}: metadata mmqn.memory_frames"),
     ("eval --sb3 {random} --episodes 1 --steps 5", "--sb3 {random}"),
+    ("eval {random} --long-run --map-start", "--map-start with --long-run"),
     ("dock-trials --model {random} --attempts 1", "--model {random}: file format"),
     ("adapt --model {truncated_model} --steps 1000", "--model {truncated_model}: file format"),
 ]

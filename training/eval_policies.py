@@ -112,9 +112,12 @@ def _contract_for(path: Path):
 
 
 def evaluate(candidates: list[Candidate], episodes: int, steps: int, families: tuple[str, ...] = ALL_FAMILIES,
-             seed: int = 0, map_seeds: range = HELDOUT_SEEDS) -> list[dict]:
-    """Every candidate on the same maps and starts; map_seeds: the held-out ones (tune on others)."""
-    env = ExplorationEnv(EnvConfig(families=families, map_seeds=map_seeds, max_episode_steps=steps))
+             seed: int = 0, map_seeds: range = HELDOUT_SEEDS, map_start: bool = False) -> list[dict]:
+    """Every candidate on the same maps and starts; map_seeds: the held-out ones (tune on others).
+    Starts are random free poses drawn from each episode's seed, or with `map_start` each map's own
+    start (where the HIL stand-in puts the robot: the HIL exploration test's case)."""
+    env = ExplorationEnv(EnvConfig(families=families, map_seeds=map_seeds, max_episode_steps=steps,
+                                   random_start=not map_start))
     rows = []
     try:
         for candidate in candidates:

@@ -4,6 +4,7 @@ the hand rules, the sim-only frontier ceiling (training/eval_policies.py)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import zipfile
 from pathlib import Path
@@ -36,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="start each episode at its map's own start (where the HIL stand-in starts the robot) "
                              "instead of a random free pose: with --families rooms --steps 900, the HIL "
                              "exploration test's case (left the start room within 180 s)")
+    parser.add_argument("--as-driven", action="store_true",
+                        help="only each policy as the controller drives it: behind the shield, models with the "
+                             "turn commitment (a quarter of the runs; for choosing models)")
     parser.add_argument("--no-baselines", action="store_true",
                         help="only the models given (no random, hand rules or ceiling: no ratios)")
 
@@ -61,13 +65,16 @@ def main(args: argparse.Namespace) -> int:
 
     families = _families(args.families)
     candidates = [] if args.no_baselines else baseline_candidates()
+    commitments = (True,) if args.as_driven else (True, False)
     for path in args.models:   # as deployed (turn commitment on), then the bare greedy policy
-        candidates += [onnx_candidate(path), onnx_candidate(path, commit_turns=False)]
+        candidates += [onnx_candidate(path, commit_turns=c) for c in commitments]
     if args.sb3:
         from training.sb3_baseline import sb3_candidate
 
         for path in args.sb3:
-            candidates += [sb3_candidate(path, args.sb3_memory), sb3_candidate(path, args.sb3_memory, False)]
+            candidates += [sb3_candidate(path, args.sb3_memory, c) for c in commitments]
+    if args.as_driven:   # and behind the shield only
+        candidates = [dataclasses.replace(c, shield_modes=(True,)) for c in candidates]
     rows = evaluate(candidates, args.episodes, args.steps, families, map_seeds=map_seeds, map_start=args.map_start)
     print_table(rows)
     if args.out:

@@ -5,6 +5,7 @@ input, exit status 2, no traceback, and no work done before it (issue 14)."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -201,6 +202,14 @@ def test_eval_runs_without_the_train_extra(tmp_path):
     long = mmqn("eval", SHIPPED, "--long-run", "--steps", "5", "--maps-per-family", "1", "--families", "rooms",
                 block=NOT_IN_DEMO)
     assert long.returncode == 0 and "worst map" in long.stdout, long.stderr
+
+
+def test_eval_as_driven_runs_each_policy_only_as_the_controller_drives_it(tmp_path):
+    out = mmqn("eval", SHIPPED, "--as-driven", "--no-baselines", "--episodes", "1", "--steps", "5",
+               "--families", "rooms", "--map-start", "--out", tmp_path / "e.json")
+    assert out.returncode == 0, out.stderr
+    rows = json.loads((tmp_path / "e.json").read_text())
+    assert [(r["policy"], r["shield"]) for r in rows] == [("mmqn (memory 5)", True)]
 
 
 def test_the_other_commands_import_no_train_extra():
